@@ -1,0 +1,200 @@
+"""The simulator: a track, a world, a car and a camera rig, stepped at a fixed rate.
+
+It knows nothing of learning: it takes controls (throttle, steering, brake), advances the
+car, reports ground truth and renders camera frames on request.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivelab import _validate as v
+from drivelab.sim.camera import Camera, CameraConfig, select_cameras, udacity_rig, validate_rig
+from drivelab.sim.render import CameraRenderer, SceneMesh, TopDownRenderer
+from drivelab.sim.track import Track, TrackConfig
+from drivelab.sim.vehicle import Vehicle, VehicleConfig
+from drivelab.sim.world import World, WorldConfig, build_world
+
+SIM_VERSION = "0.1.0"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    track: TrackConfig = field(default_factory=TrackConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    cameras: tuple[CameraConfig, ...] = field(default_factory=udacity_rig)
+    dt_s: float = 1.0 / 30.0  #: fixed step (the paper records at 30 fps)
+
+    def __post_init__(self) -> None:
+        validate_rig(self.cameras)
+        v.in_range("SimConfig", "dt_s", self.dt_s, 1e-3, 0.5)
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the simulator knows about the car after a step. Signs: left +, counter-clockwise +."""
+
+    time_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    lateral_offset_m: float  #: distance to the lane center, positive = car left of it
+    heading_error_rad: float  #: car yaw minus lane heading, positive = car points left
+    lane_curvature_inv_m: float  #: of the lane at the car, positive = bends left
+    s_m: float  #: arc length along the track
+    progress_m: float  #: distance driven along the track since reset (negative when reversing)
+    lap: int  #: completed laps
+    off_road: bool  #: a wheel is beyond the road edge
+    collision: bool  #: the body overlaps an object's footprint
+    steering: float  #: applied steering command, positive = right
+    throttle: float
+    brake: float
+
+    def as_dict(self) -> dict[str, float | int | bool]:
+        return dict(self.__dict__)
+
+
+_WORLD_CACHE: OrderedDict[tuple, World] = OrderedDict()
+_WORLD_CACHE_SIZE = 2
+
+
+def load_world(seed: int, track_config: TrackConfig, world_config: WorldConfig) -> World:
+    """Build (or reuse) the world of a track seed; the last few stay cached since a build takes ~1 s."""
+    key = (int(seed), track_config, world_config)
+    if key in _WORLD_CACHE:
+        _WORLD_CACHE.move_to_end(key)
+        return _WORLD_CACHE[key]
+    world = build_world(Track.generate(int(seed), track_config), world_config)
+    _WORLD_CACHE[key] = world
+    while len(_WORLD_CACHE) > _WORLD_CACHE_SIZE:
+        _WORLD_CACHE.popitem(last=False)
+    return world
+
+
+class Simulator:
+    def __init__(self, track_seed: int, config: SimConfig | None = None) -> None:
+        self.config = config or SimConfig()
+        self.track_seed = int(track_seed)
+        self.world = load_world(self.track_seed, self.config.track, self.config.world)
+        self.track = self.world.track
+        self.cameras = {c.name: Camera(c) for c in self.config.cameras}
+        mesh = SceneMesh(self.world)
+        self._renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
+        self._topdown: dict[tuple[int, float], TopDownRenderer] = {}
+        self.vehicle = Vehicle(self.config.vehicle)
+        o = self.world.objects
+        self._obj_half = o.footprint_half_extents()
+        self._obj_reach = np.hypot(self._obj_half[:, 0], self._obj_half[:, 1]) if len(o) else np.zeros(0)
+        self.reset()
+
+    # --- stepping ---------------------------------------------------------------------------
+    def reset(self, s_m: float = 0.0, lateral_offset_m: float = 0.0, heading_offset_rad: float = 0.0, speed_mps: float = 0.0) -> GroundTruth:
+        x, y, yaw = self.track.lane_pose(s_m, lateral_offset_m)
+        self.vehicle.reset(x, y, yaw + heading_offset_rad, speed_mps)
+        self.time_s = 0.0
+        self._hint = None
+        self._wheel_hint = None
+        self._s_prev = None
+        self._progress = 0.0
+        self.ground_truth = self._measure()
+        return self.ground_truth
+
+    def place_on_lane_center(self) -> GroundTruth:
+        """Put the car back on the lane center, aligned with the lane (a safety driver's intervention)."""
+        gt = self.ground_truth
+        x, y, yaw = self.track.lane_pose(gt.s_m)
+        st = self.vehicle.state
+        st.x_m, st.y_m, st.yaw_rad = x, y, yaw
+        self._hint = None
+        self.ground_truth = self._measure(keep_progress=True)
+        return self.ground_truth
+
+    def step(self, throttle: float, steering: float, brake: float) -> GroundTruth:
+        for name, val in (("throttle", throttle), ("steering", steering), ("brake", brake)):
+            if not math.isfinite(val):
+                raise ValueError(f"control {name} must be a finite number, got {val!r}")
+        self.vehicle.step(float(throttle), float(steering), float(brake), self.config.dt_s)
+        self.time_s += self.config.dt_s
+        self.ground_truth = self._measure()
+        return self.ground_truth
+
+    def _measure(self, keep_progress: bool = False) -> GroundTruth:
+        st, tr = self.vehicle.state, self.track
+        i, s, road_off, heading, k = tr.project_point(st.x_m, st.y_m, self._hint)
+        self._hint = i
+        half = tr.road_half_width_m
+        off_road = False
+        for wx, wy in self.vehicle.wheels():
+            if abs(tr.project_point(wx, wy, i)[2]) > half:
+                off_road = True
+                break
+        if self._s_prev is not None and not keep_progress:
+            self._progress += (s - self._s_prev + tr.length_m / 2) % tr.length_m - tr.length_m / 2
+        self._s_prev = s
+        return GroundTruth(
+            time_s=self.time_s, x_m=st.x_m, y_m=st.y_m, yaw_rad=st.yaw_rad, speed_mps=st.speed_mps,
+            lateral_offset_m=road_off - tr.lane_offset_m,
+            heading_error_rad=(st.yaw_rad - heading + math.pi) % (2 * math.pi) - math.pi,
+            lane_curvature_inv_m=float(k / (1.0 - k * tr.lane_offset_m)), s_m=s, progress_m=self._progress,
+            lap=int(math.floor(self._progress / tr.length_m)) if self._progress > 0 else 0,
+            off_road=off_road, collision=self._collides(), steering=st.steering, throttle=st.throttle, brake=st.brake)
+
+    def _collides(self) -> bool:
+        o = self.world.objects
+        if len(o) == 0:
+            return False
+        st, cfg = self.vehicle.state, self.vehicle.config
+        d = np.hypot(o.xy[:, 0] - st.x_m, o.xy[:, 1] - st.y_m)
+        near = np.nonzero(d < self._obj_reach + math.hypot(cfg.length_m, cfg.width_m) / 2)[0]
+        for i in near:  # separating-axis test between two rectangles
+            if _rects_overlap((st.x_m, st.y_m), st.yaw_rad, cfg.length_m / 2, cfg.width_m / 2,
+                              o.xy[i], float(o.yaw[i]), float(self._obj_half[i, 0]), float(self._obj_half[i, 1])):
+                return True
+        return False
+
+    # --- rendering --------------------------------------------------------------------------
+    @property
+    def camera_names(self) -> list[str]:
+        return list(self.cameras)
+
+    def render(self, names: list[str] | tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Frames (H, W, 3) RGB uint8 of the named cameras (all by default) at the car's pose."""
+        names = list(self.cameras) if names is None else [c.name for c in select_cameras(self.config.cameras, names)]
+        st = self.vehicle.state
+        return {n: self._renderers[n].render(st.x_m, st.y_m, st.yaw_rad) for n in names}
+
+    def render_camera(self, name: str, out: np.ndarray | None = None) -> np.ndarray:
+        if name not in self._renderers:
+            select_cameras(self.config.cameras, [name])  # raises with the valid names
+        st = self.vehicle.state
+        return self._renderers[name].render(st.x_m, st.y_m, st.yaw_rad, out=out)
+
+    def render_pose(self, name: str, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+        """A frame of one camera with the car at an arbitrary pose (for augmentation checks)."""
+        select_cameras(self.config.cameras, [name])
+        return self._renderers[name].render(x_m, y_m, yaw_rad)
+
+    def render_topdown(self, size_px: int = 320, span_m: float = 60.0, trail_xy: np.ndarray | None = None) -> np.ndarray:
+        key = (size_px, span_m)
+        if key not in self._topdown:
+            self._topdown[key] = TopDownRenderer(self.world, size_px, span_m)
+        st, cfg = self.vehicle.state, self.vehicle.config
+        return self._topdown[key].render(st.x_m, st.y_m, st.yaw_rad, (cfg.length_m, cfg.width_m), trail_xy)
+
+
+def _rects_overlap(c1: tuple[float, float], yaw1: float, hl1: float, hw1: float, c2: np.ndarray, yaw2: float, hl2: float, hw2: float) -> bool:
+    dx, dy = float(c2[0]) - c1[0], float(c2[1]) - c1[1]
+    axes = [(math.cos(yaw1), math.sin(yaw1)), (-math.sin(yaw1), math.cos(yaw1)), (math.cos(yaw2), math.sin(yaw2)), (-math.sin(yaw2), math.cos(yaw2))]
+    a1, b1, a2, b2 = axes
+    for ax, ay in axes:
+        r1 = hl1 * abs(a1[0] * ax + a1[1] * ay) + hw1 * abs(b1[0] * ax + b1[1] * ay)
+        r2 = hl2 * abs(a2[0] * ax + a2[1] * ay) + hw2 * abs(b2[0] * ax + b2[1] * ay)
+        if abs(dx * ax + dy * ay) > r1 + r2:
+            return False
+    return True

@@ -1,0 +1,353 @@
+"""Procedural closed-loop tracks and their lane geometry (pure numpy, no rendering).
+
+World frame: x east, y north, metres; headings in radians counter-clockwise from +x.
+Tracks run counter-clockwise. Lateral offsets are signed, positive to the LEFT of the
+reference line (the car's lane center unless a name says ``road``).
+
+The centerline is a star-shaped polar curve ``r(θ) = R0 (1 + Σ a_k cos(kθ + p_k))``: smooth
+(continuous curvature), never self-intersecting while r > 0, and its harmonic amplitudes are
+scaled down until the minimum curve radius and the clearance between distant parts hold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from drivelab import _validate as v
+
+#: Track seeds 0..TRAIN_SEED_LIMIT-1 are for training; seeds >= HELDOUT_SEED_START are held out.
+TRAIN_SEED_LIMIT = 10_000
+HELDOUT_SEED_START = 10_000
+
+
+def is_heldout_seed(seed: int) -> bool:
+    """True for evaluation tracks (never used for recording training data by default)."""
+    return seed >= HELDOUT_SEED_START
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Road layout and procedural generation settings.
+
+    layout: ``"two_way"`` (``lanes_per_direction`` lanes each way, the car drives in the
+        rightmost lane of its direction) or ``"single"`` (one wide lane, car on the road
+        center, like the Udacity lake track).
+    """
+
+    layout: Literal["two_way", "single"] = "two_way"
+    lane_width_m: float = 3.7
+    lanes_per_direction: int = 1
+    shoulder_width_m: float = 1.2
+    min_radius_m: float = 15.0
+    mean_radius_range_m: tuple[float, float] = (70.0, 190.0)
+    harmonics: int = 7
+    curviness: tuple[float, float] = (0.55, 1.0)
+    sample_spacing_m: float = 0.25
+
+    def __post_init__(self) -> None:
+        o = "TrackConfig"
+        v.one_of(o, "layout", self.layout, ("two_way", "single"))
+        v.positive(o, "lane_width_m", self.lane_width_m)
+        if not isinstance(self.lanes_per_direction, int) or self.lanes_per_direction < 1:
+            raise ValueError(f"{o}.lanes_per_direction must be an integer >= 1, got {self.lanes_per_direction!r}")
+        v.non_negative(o, "shoulder_width_m", self.shoulder_width_m)
+        v.positive(o, "min_radius_m", self.min_radius_m)
+        lo, hi = self.mean_radius_range_m
+        v.positive(o, "mean_radius_range_m[0]", lo)
+        if hi < lo:
+            raise ValueError(f"{o}.mean_radius_range_m must be (low, high) with low <= high, got {self.mean_radius_range_m}")
+        if lo < 2 * self.min_radius_m:
+            raise ValueError(f"{o}.mean_radius_range_m[0] must be >= 2 * min_radius_m, got {lo}")
+        if not isinstance(self.harmonics, int) or self.harmonics < 2:
+            raise ValueError(f"{o}.harmonics must be an integer >= 2, got {self.harmonics!r}")
+        c_lo, c_hi = self.curviness
+        v.in_range(o, "curviness[0]", c_lo, 0.0, 1.0)
+        v.in_range(o, "curviness[1]", c_hi, c_lo, 1.0)
+        v.in_range(o, "sample_spacing_m", self.sample_spacing_m, 0.01, 2.0)
+        if self.road_half_width_m >= self.min_radius_m:
+            raise ValueError(f"{o}: road half width {self.road_half_width_m} m must be below min_radius_m")
+
+    @property
+    def road_half_width_m(self) -> float:
+        """Distance from the road centerline to each road edge (the edge lines' outer side)."""
+        if self.layout == "single":
+            return self.lane_width_m / 2
+        return self.lanes_per_direction * self.lane_width_m
+
+    @property
+    def lane_offset_m(self) -> float:
+        """Lateral offset of the driving lane's center from the road centerline (left +)."""
+        if self.layout == "single":
+            return 0.0
+        return -(self.lanes_per_direction - 0.5) * self.lane_width_m
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap radians to [-π, π)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Nearest point on the road centerline for each query point (arrays of shape (M,))."""
+
+    index: np.ndarray  #: segment start index into Track arrays
+    s_m: np.ndarray  #: arc length of the nearest point along the centerline
+    road_offset_m: np.ndarray  #: signed lateral offset from the road centerline, left +
+    lateral_offset_m: np.ndarray  #: signed lateral offset from the driving lane center, left +
+    heading_rad: np.ndarray  #: centerline tangent heading at the nearest point
+    curvature_inv_m: np.ndarray  #: centerline curvature (1/m, left turn +)
+
+
+@dataclass
+class Track:
+    """A closed centerline sampled uniformly in arc length, plus lane queries."""
+
+    xy: np.ndarray  #: (N, 2) centerline points, metres
+    heading_rad: np.ndarray  #: (N,) tangent heading
+    curvature_inv_m: np.ndarray  #: (N,) signed curvature, left turn +
+    spacing_m: float
+    config: TrackConfig = field(default_factory=TrackConfig)
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        self.n = len(self.xy)
+        self.s_m = np.arange(self.n) * self.spacing_m
+        self.length_m = self.n * self.spacing_m
+        self._tangent = np.stack([np.cos(self.heading_rad), np.sin(self.heading_rad)], axis=1)
+        self._normal = np.stack([-self._tangent[:, 1], self._tangent[:, 0]], axis=1)  # left normal
+        # plain lists for the per-step single-point queries (numpy's per-call overhead dominates there)
+        self._xl, self._yl = self.xy[:, 0].tolist(), self.xy[:, 1].tolist()
+        self._hl, self._kl = self.heading_rad.tolist(), self.curvature_inv_m.tolist()
+
+    # --- construction -------------------------------------------------------------------
+    @classmethod
+    def generate(cls, seed: int, config: TrackConfig | None = None) -> Track:
+        """The track of an integer seed: the same seed always gives the same track."""
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"track seed must be an integer >= 0, got {seed!r}")
+        cfg = config or TrackConfig()
+        rng = np.random.default_rng(np.random.SeedSequence([0x7A3C, int(seed)]))
+        r0 = rng.uniform(*cfg.mean_radius_range_m)
+        ks = np.arange(2, cfg.harmonics + 1)
+        amp = rng.uniform(-1.0, 1.0, len(ks)) / ks ** 0.8
+        phase = rng.uniform(0, 2 * np.pi, len(ks))
+        curviness = rng.uniform(*cfg.curviness)
+        theta = np.linspace(0, 2 * np.pi, 4096, endpoint=False)
+        clearance = 2 * (cfg.road_half_width_m + cfg.shoulder_width_m) + 12.0
+
+        def feasible(scale: float) -> bool:
+            r, dr, ddr = _polar(theta, r0, scale * amp, ks, phase)
+            if r.min() < 0.3 * r0:
+                return False
+            _, _, kappa = _polar_geometry(theta, r, dr, ddr)
+            if 1.0 / max(np.abs(kappa).max(), 1e-9) < cfg.min_radius_m * 1.08:
+                return False
+            return _min_far_distance(r * np.cos(theta), r * np.sin(theta)) > clearance
+
+        lo, hi = 0.0, 1.0 / max(np.abs(amp).sum(), 1e-9)
+        if feasible(hi):
+            lo = hi
+        else:
+            for _ in range(16):
+                mid = (lo + hi) / 2
+                lo, hi = (mid, hi) if feasible(mid) else (lo, mid)
+        return cls.from_polar(r0, lo * curviness * amp, ks, phase, cfg, seed=int(seed))
+
+    @classmethod
+    def from_polar(cls, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray, config: TrackConfig, seed: int | None = None) -> Track:
+        dense = np.linspace(0, 2 * np.pi, 16384, endpoint=False)
+        r, dr, _ = _polar(dense, r0, amp, ks, phase)
+        speed = np.sqrt(r ** 2 + dr ** 2)  # |d(xy)/dθ|
+        s_dense = np.concatenate([[0.0], np.cumsum((speed + np.roll(speed, -1)) / 2 * (dense[1] - dense[0]))])
+        length = s_dense[-1]
+        n = max(int(round(length / config.sample_spacing_m)), 16)
+        spacing = length / n
+        theta = np.interp(np.arange(n) * spacing, s_dense, np.append(dense, 2 * np.pi))
+        r, dr, ddr = _polar(theta, r0, amp, ks, phase)
+        heading, _, kappa = _polar_geometry(theta, r, dr, ddr)
+        xy = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+        return cls(xy=xy, heading_rad=heading, curvature_inv_m=kappa, spacing_m=spacing, config=config, seed=seed)
+
+    @classmethod
+    def circle(cls, radius_m: float, config: TrackConfig | None = None) -> Track:
+        """A circular track (for tests and calibration)."""
+        cfg = config or TrackConfig()
+        return cls.from_polar(radius_m, np.zeros(1), np.array([2]), np.zeros(1), cfg)
+
+    # --- queries ------------------------------------------------------------------------
+    @property
+    def lane_offset_m(self) -> float:
+        return self.config.lane_offset_m
+
+    @property
+    def road_half_width_m(self) -> float:
+        return self.config.road_half_width_m
+
+    def nearest_index(self, points: np.ndarray, hint: np.ndarray | int | None = None, window: int = 48) -> np.ndarray:
+        """Index of the nearest centerline sample to each point; O(window) per point with a hint."""
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        if hint is None:
+            out = np.empty(len(pts), dtype=np.int64)
+            for start in range(0, len(pts), 256):  # chunks bound the (M, N) distance matrix
+                chunk = pts[start:start + 256]
+                d2 = (chunk[:, None, 0] - self.xy[None, :, 0]) ** 2 + (chunk[:, None, 1] - self.xy[None, :, 1]) ** 2
+                out[start:start + 256] = np.argmin(d2, axis=1)
+            return out
+        hint = np.broadcast_to(np.asarray(hint, dtype=np.int64), (len(pts),))
+        idx = (hint[:, None] + np.arange(-window, window + 1)[None, :]) % self.n
+        cand = self.xy[idx]
+        d2 = ((cand - pts[:, None, :]) ** 2).sum(axis=2)
+        best = idx[np.arange(len(pts)), np.argmin(d2, axis=1)]
+        # a point that jumped farther than the window (teleport) falls back to the global search
+        far = ((self.xy[best] - pts) ** 2).sum(axis=1) > (window * self.spacing_m * 0.5) ** 2
+        if far.any():
+            best[far] = self.nearest_index(pts[far])
+        return best
+
+    def project(self, points: np.ndarray, hint: np.ndarray | int | None = None) -> Projection:
+        """Project points (M, 2) onto the centerline, refined on the neighbouring segments."""
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        i = self.nearest_index(pts, hint)
+        # choose the segment [i-1, i] or [i, i+1] on which the point projects
+        t_fwd = ((pts - self.xy[i]) * self._tangent[i]).sum(axis=1)
+        i0 = np.where(t_fwd >= 0, i, (i - 1) % self.n)
+        i1 = (i0 + 1) % self.n
+        seg = self.xy[i1] - self.xy[i0]
+        seg_len2 = (seg ** 2).sum(axis=1)
+        t = np.clip(((pts - self.xy[i0]) * seg).sum(axis=1) / seg_len2, 0.0, 1.0)
+        foot = self.xy[i0] + seg * t[:, None]
+        rel = pts - foot
+        seg_len = np.sqrt(seg_len2)
+        road_offset = (seg[:, 0] * rel[:, 1] - seg[:, 1] * rel[:, 0]) / seg_len
+        dh = wrap_angle(self.heading_rad[i1] - self.heading_rad[i0])
+        heading = wrap_angle(self.heading_rad[i0] + t * dh)
+        kappa = self.curvature_inv_m[i0] * (1 - t) + self.curvature_inv_m[i1] * t
+        s = (self.s_m[i0] + t * self.spacing_m) % self.length_m
+        return Projection(index=i0, s_m=s, road_offset_m=road_offset, lateral_offset_m=road_offset - self.lane_offset_m,
+                          heading_rad=heading, curvature_inv_m=kappa)
+
+    def project_point(self, x: float, y: float, hint: int | None = None) -> tuple[int, float, float, float, float]:
+        """Fast projection of one point: (segment index, s, road offset, heading, curvature).
+
+        With a hint (the index found on the previous step) it walks along the polyline to the
+        local minimum of the distance, a few samples per step; without one it searches globally.
+        """
+        n, xs, ys = self.n, self._xl, self._yl
+        if hint is None:
+            i = int(self.nearest_index(np.array([[x, y]]))[0])
+        else:
+            i = hint % n
+            d = (xs[i] - x) ** 2 + (ys[i] - y) ** 2
+            for step in (1, -1):
+                moved = 0
+                while moved < 400:
+                    j = (i + step) % n
+                    dj = (xs[j] - x) ** 2 + (ys[j] - y) ** 2
+                    if dj >= d:
+                        break
+                    i, d, moved = j, dj, moved + 1
+            if moved >= 400:  # a jump (teleport): search globally
+                i = int(self.nearest_index(np.array([[x, y]]))[0])
+        h = self._hl[i]
+        if (x - xs[i]) * math.cos(h) + (y - ys[i]) * math.sin(h) < 0:
+            i = (i - 1) % n
+        i1 = (i + 1) % n
+        sx, sy = xs[i1] - xs[i], ys[i1] - ys[i]
+        l2 = sx * sx + sy * sy
+        rx, ry = x - xs[i], y - ys[i]
+        t = min(max((rx * sx + ry * sy) / l2, 0.0), 1.0)
+        off = (sx * (ry - t * sy) - sy * (rx - t * sx)) / math.sqrt(l2)
+        dh = (self._hl[i1] - h + math.pi) % (2 * math.pi) - math.pi
+        heading = (h + t * dh + math.pi) % (2 * math.pi) - math.pi
+        kappa = self._kl[i] * (1 - t) + self._kl[i1] * t
+        s = (i + t) * self.spacing_m % self.length_m
+        return i, s, off, heading, kappa
+
+    def heading_error(self, yaw_rad: np.ndarray | float, projection: Projection) -> np.ndarray:
+        """Car heading minus lane heading, wrapped; positive = car points left of the lane."""
+        return wrap_angle(np.asarray(yaw_rad, dtype=np.float64) - projection.heading_rad)
+
+    def lane_curvature_inv_m(self, s_m: np.ndarray | float) -> np.ndarray:
+        """Curvature of the driving lane center (an offset curve of the centerline) at arc length s."""
+        k = self.interp(self.curvature_inv_m, s_m)
+        return k / (1.0 - k * self.lane_offset_m)
+
+    def interp(self, values: np.ndarray, s_m: np.ndarray | float) -> np.ndarray:
+        """Linear interpolation of a per-sample array at arc lengths (wrapping around the loop)."""
+        s = np.asarray(s_m, dtype=np.float64) % self.length_m
+        f = s / self.spacing_m
+        i0 = np.floor(f).astype(np.int64) % self.n
+        t = f - np.floor(f)
+        return values[i0] * (1 - t) + values[(i0 + 1) % self.n] * t
+
+    def point_at(self, s_m: np.ndarray | float, offset_m: np.ndarray | float = 0.0) -> np.ndarray:
+        """World point at arc length s and lateral offset from the road centerline (left +)."""
+        s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
+        x = self.interp(self.xy[:, 0], s)
+        y = self.interp(self.xy[:, 1], s)
+        h = self.heading_at(s)
+        off = np.broadcast_to(np.asarray(offset_m, dtype=np.float64), s.shape)
+        return np.stack([x - np.sin(h) * off, y + np.cos(h) * off], axis=-1)
+
+    def heading_at(self, s_m: np.ndarray | float) -> np.ndarray:
+        s = np.asarray(s_m, dtype=np.float64) % self.length_m
+        f = s / self.spacing_m
+        i0 = np.floor(f).astype(np.int64) % self.n
+        t = f - np.floor(f)
+        h0 = self.heading_rad[i0]
+        return wrap_angle(h0 + t * wrap_angle(self.heading_rad[(i0 + 1) % self.n] - h0))
+
+    def lane_pose(self, s_m: float, lateral_offset_m: float = 0.0) -> tuple[float, float, float]:
+        """(x, y, yaw) of a car on the driving lane at arc length s, offset laterally (left +)."""
+        p = self.point_at(s_m, self.lane_offset_m + lateral_offset_m)[0]
+        return float(p[0]), float(p[1]), float(self.heading_at(s_m))
+
+    def waypoints(self, x: float, y: float, yaw: float, s_m: float, count: int, spacing_m: float) -> np.ndarray:
+        """The next ``count`` lane-center points ahead of arc length s, in the car frame (x fwd, y left)."""
+        s = s_m + spacing_m * np.arange(1, count + 1)
+        p = self.point_at(s, self.lane_offset_m) - np.array([x, y])
+        c, sn = math.cos(yaw), math.sin(yaw)
+        return np.stack([c * p[:, 0] + sn * p[:, 1], -sn * p[:, 0] + c * p[:, 1]], axis=1)
+
+    def bounds(self, margin_m: float) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of the centerline grown by a margin."""
+        lo = self.xy.min(axis=0) - margin_m
+        hi = self.xy.max(axis=0) + margin_m
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _polar(theta: np.ndarray, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    arg = ks[None, :] * theta[:, None] + phase[None, :]
+    r = r0 * (1 + (amp * np.cos(arg)).sum(axis=1))
+    dr = r0 * (-(amp * ks * np.sin(arg)).sum(axis=1))
+    ddr = r0 * (-(amp * ks ** 2 * np.cos(arg)).sum(axis=1))
+    return r, dr, ddr
+
+
+def _polar_geometry(theta: np.ndarray, r: np.ndarray, dr: np.ndarray, ddr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c, s = np.cos(theta), np.sin(theta)
+    dx, dy = dr * c - r * s, dr * s + r * c
+    ddx = ddr * c - 2 * dr * s - r * c
+    ddy = ddr * s + 2 * dr * c - r * s
+    speed = np.hypot(dx, dy)
+    kappa = (dx * ddy - dy * ddx) / speed ** 3
+    return np.arctan2(dy, dx), speed, kappa
+
+
+def _min_far_distance(x: np.ndarray, y: np.ndarray) -> float:
+    """Smallest distance between parts of a closed curve more than ~60 m apart along it."""
+    step = max(len(x) // 512, 1)
+    px, py = x[::step], y[::step]
+    seg = np.hypot(np.diff(px, append=px[0]), np.diff(py, append=py[0]))
+    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    total = seg.sum()
+    ds = np.abs(s[:, None] - s[None, :])
+    ds = np.minimum(ds, total - ds)
+    d = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+    d[ds < 60.0] = np.inf
+    return float(d.min())
