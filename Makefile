@@ -27,7 +27,7 @@ demo: $(VENV)/.installed
 	$(BIN)/drivelab demo --out $(DEMO_OUT)
 
 test: $(VENV)/.installed-test
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -q
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/sim_speed.py

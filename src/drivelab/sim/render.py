@@ -85,6 +85,8 @@ class CameraRenderer:
             self._tex_from_world.append(np.array([[1 / res, 0, -x0 / res], [0, -1 / res, y_top / res], [0, 0, 1]]))
         self._grass = tuple(int(c) for c in world.textures[-1].reshape(-1, 3).mean(axis=0))
         self._tan_half_hfov = (w / 2) / camera.focal_px
+        self._fog_start = 0.3 * cfg.max_view_m
+        self._fog_list = self.fog.tolist()
         self.mesh = mesh if mesh is not None else SceneMesh(world)
 
     def render(self, x: float, y: float, yaw: float, out: np.ndarray | None = None) -> np.ndarray:
@@ -124,30 +126,33 @@ class CameraRenderer:
         idx = np.nonzero(vis)[0]
         if len(idx) == 0:
             return
-        idx = idx[np.argsort(-obj_depth[idx])].tolist()
+        order = np.argsort(-obj_depth[idx])
+        depths = obj_depth[idx][order].tolist()
+        idx = idx[order].tolist()
         # project only the visible objects' vertices; faces and colours likewise
         vsel = np.concatenate([mesh.vert_idx[i] for i in idx])
         fsel = np.concatenate([mesh.face_idx[i] for i in idx])
         p = (mesh.verts[vsel] - cam_world) @ r_cam_from_world.T
         depth = p[:, 2]
         k = cam.K
-        uv = p[:, :2] / np.maximum(depth, 1e-3)[:, None] * (k[0, 0], k[1, 1]) + (k[0, 2], k[1, 2])
-        uv16 = np.clip(uv, -4000, 4000) * 16
-        pts = np.round(uv16).astype(np.int32)
-        face_vis = (((cam_world - mesh.face_center[fsel]) * mesh.face_normal[fsel]).sum(axis=1) > 0).tolist()
-        fog_start = 0.3 * self.world.config.max_view_m
-        a = np.clip((obj_depth[idx] - fog_start) / (self.world.config.max_view_m - fog_start), 0.0, 1.0) ** 1.3
-        counts_f = [len(mesh.face_idx[i]) for i in idx]
-        fa = np.repeat(a, counts_f)[:, None]
-        colors = (mesh.face_color[fsel] * (1 - fa) + self.fog * fa).astype(np.int32).tolist()
+        # fixed-point pixels (x16); near-plane objects are skipped below, so no clipping is needed
+        uv16 = p[:, :2] / np.maximum(depth, 1e-3)[:, None] * (k[0, 0] * 16, k[1, 1] * 16) + (k[0, 2] * 16, k[1, 2] * 16)
+        pts = uv16.astype(np.int32)
+        face_vis = (mesh.face_normal[fsel] @ cam_world > mesh.face_offset[fsel]).tolist()
+        fog_start, fog = self._fog_start, self._fog_list
+        fog_span = self.world.config.max_view_m - fog_start
         uvl, dl = uv16.tolist(), depth.tolist()
-        # local vertex indices of each face, shifted to the selection
         focal = cam.focal_px
-        aa = cv2.LINE_AA
         v0 = f0 = 0
-        for i in idx:
-            nv, nf = len(mesh.vert_idx[i]), len(mesh.face_idx[i])
+        for i, od in zip(idx, depths):
+            nv, nf = mesh.n_verts[i], mesh.n_faces[i]
             kind = mesh.kind[i]
+            near = od < 30.0  # far objects are small: fewer details, no antialiasing
+            aa = cv2.LINE_AA if near else cv2.LINE_8
+            colors = mesh.colors[i]  # this object's face colours, hazed with distance
+            if od > fog_start:
+                a = min((od - fog_start) / fog_span, 1.0) ** 1.3
+                colors = [[int(ch * (1 - a) + g * a) for ch, g in zip(col, fog)] for col in colors]
             if min(dl[v0:v0 + nv]) < 0.3:  # a vertex behind the near plane: skip the object
                 pass
             elif kind == _K_TREE or kind == _K_LAMP or kind == _K_CONE:
@@ -155,27 +160,30 @@ class CameraRenderer:
                 hp = focal * mesh.half_width[i] / dl[v0] * 16
                 if kind == _K_CONE:
                     tri = np.array([[bu - hp, bv], [bu + hp, bv], [tu, tv]], np.int32)
-                    cv2.fillConvexPoly(img, tri, colors[f0], aa, shift=4)
+                    cv2.fillConvexPoly(img, tri, colors[0], aa, shift=4)
                     band = np.array([[bu - 0.65 * hp, bv + (tv - bv) * 0.35], [bu + 0.65 * hp, bv + (tv - bv) * 0.35],
                                      [bu + 0.45 * hp, bv + (tv - bv) * 0.55], [bu - 0.45 * hp, bv + (tv - bv) * 0.55]], np.int32)
-                    cv2.fillConvexPoly(img, band, colors[f0 + 1], aa, shift=4)
+                    cv2.fillConvexPoly(img, band, colors[1], aa, shift=4)
                 else:
                     quad = np.array([[bu - hp, bv], [bu + hp, bv], [tu + hp, tv], [tu - hp, tv]], np.int32)
-                    cv2.fillConvexPoly(img, quad, colors[f0], aa, shift=4)
+                    cv2.fillConvexPoly(img, quad, colors[0], aa, shift=4)
                     if kind == _K_TREE:
                         rad = focal * mesh.radius[i] / dl[v0 + 1] * 16
-                        cv2.circle(img, (int(tu), int(tv)), max(int(rad), 1), colors[f0 + 1], -1, aa, shift=4)
-                        cv2.circle(img, (int(tu - 0.2 * rad), int(tv - 0.25 * rad)), max(int(rad * 0.62), 1), colors[f0 + 2], -1, aa, shift=4)
+                        cv2.circle(img, (int(tu), int(tv)), max(int(rad), 1), colors[1], -1, aa, shift=4)
+                        if near:
+                            cv2.circle(img, (int(tu - 0.2 * rad), int(tv - 0.25 * rad)), max(int(rad * 0.62), 1), colors[2], -1, aa, shift=4)
                     else:  # lamp: arm over the road and the lamp head
                         d2 = dl[v0 + 2]
                         tip = (int(uvl[v0 + 2][0]), int(uvl[v0 + 2][1]))
-                        cv2.line(img, (int(tu), int(tv)), tip, colors[f0], max(int(focal * 0.12 / d2), 1), aa, shift=4)
-                        cv2.circle(img, tip, max(int(focal * 0.18 / d2 * 16), 8), colors[f0 + 1], -1, aa, shift=4)
+                        if near:
+                            cv2.line(img, (int(tu), int(tv)), tip, colors[0], max(int(focal * 0.12 / d2), 1), aa, shift=4)
+                        cv2.circle(img, tip, max(int(focal * 0.18 / d2 * 16), 8), colors[1], -1, aa, shift=4)
             else:
                 local = mesh.face_local[i]
-                for f in range(nf):
+                # far cars: the body box alone (faces 5..9), without wheels and cabin
+                for f in (range(nf) if near or nf == 5 else range(5, 10)):
                     if face_vis[f0 + f]:
-                        cv2.fillConvexPoly(img, pts[v0 + local[f]], colors[f0 + f], aa, shift=4)
+                        cv2.fillConvexPoly(img, pts[v0 + local[f]], colors[f], aa, shift=4)
             v0 += nv
             f0 += nf
 
@@ -265,6 +273,12 @@ class SceneMesh:
         ends = np.append(self.vert_start[1:], len(self.verts)) if len(o) else np.zeros(0, np.int64)
         self.vert_idx = [np.arange(a, b) for a, b in zip(self.vert_start, ends)]
         self.face_idx = [np.arange(a, b) for a, b in self.face_range]
+        self.n_verts = [len(v) for v in self.vert_idx]
+        self.n_faces = [len(f) for f in self.face_idx]
+        #: per object, its faces' sun-shaded colours as plain int lists (what cv2 wants)
+        self.colors = [self.face_color[a:b].astype(np.int32).tolist() for a, b in self.face_range]
+        #: a face is seen from a camera at c when normal · c > offset
+        self.face_offset = (self.face_normal * self.face_center).sum(axis=1)
         #: per object, its faces' vertex indices relative to the object's first vertex
         self.face_local = [self.faces[a:b] - sv for (a, b), sv in zip(self.face_range, self.vert_start)]
         self.half_width = self.half_width.tolist()

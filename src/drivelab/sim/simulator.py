@@ -78,10 +78,14 @@ def load_world(seed: int, track_config: TrackConfig, world_config: WorldConfig) 
 
 
 class Simulator:
-    def __init__(self, track_seed: int, config: SimConfig | None = None) -> None:
+    def __init__(self, track_seed: int, config: SimConfig | None = None, track: Track | None = None) -> None:
+        """The simulator of track ``track_seed``; or of a given ``track`` (e.g. :meth:`Track.circle`)."""
         self.config = config or SimConfig()
         self.track_seed = int(track_seed)
-        self.world = load_world(self.track_seed, self.config.track, self.config.world)
+        if track is not None:
+            self.world = build_world(track, self.config.world)
+        else:
+            self.world = load_world(self.track_seed, self.config.track, self.config.world)
         self.track = self.world.track
         self.cameras = {c.name: Camera(c) for c in self.config.cameras}
         mesh = SceneMesh(self.world)
