@@ -200,5 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # run as the package's module so that sub-command modules register with it
+    from drivelab.cli import main as package_main
+
+    sys.exit(package_main())

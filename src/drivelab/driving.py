@@ -143,14 +143,18 @@ class VideoPart:
         self.writer.close()
 
 
-def drive(sim: Simulator, pilot: Pilot, laps: int = 1, max_seconds: float | None = None, parts: list[Part] | tuple[Part, ...] = (),
+def drive(sim: Simulator, pilot: Pilot, laps: int | None = 1, max_seconds: float | None = None, parts: list[Part] | tuple[Part, ...] = (),
           intervention_offset_m: float | None = None, progress: bool = True, start_s_m: float = 0.0) -> DriveResult:
-    """Drive ``laps`` laps (or until ``max_seconds``). With ``intervention_offset_m`` set, a safety
+    """Drive ``laps`` laps, or until ``max_seconds`` (``laps=None``: for that long). With ``intervention_offset_m`` set, a safety
     driver puts the car back on the lane center whenever it is farther than that from it, leaves
     the road or collides, and the run goes on (NVIDIA's evaluation protocol)."""
-    if laps < 1:
-        raise ValueError(f"laps must be >= 1, got {laps}")
     tr = sim.track
+    if laps is None:
+        if max_seconds is None:
+            raise ValueError("give laps or max_seconds")
+        laps = 1 << 30
+    elif laps < 1:
+        raise ValueError(f"laps must be >= 1, got {laps}")
     if max_seconds is None:
         max_seconds = laps * tr.length_m / 2.0 + 30.0  # a car slower than 2 m/s on average is stuck
     gt = sim.reset(s_m=start_s_m)
@@ -162,7 +166,8 @@ def drive(sim: Simulator, pilot: Pilot, laps: int = 1, max_seconds: float | None
     lap_times: list[float] = []
     off_road = collision_steps = interventions = 0
     intervention_xy: list[tuple[float, float]] = []
-    bar = tqdm(total=round(laps * tr.length_m), unit="m", desc=f"{pilot.name} track {sim.track_seed}", disable=not progress, leave=False,
+    by_time = laps >= 1 << 30
+    bar = tqdm(total=round(max_seconds) if by_time else round(laps * tr.length_m), unit="s" if by_time else "m", desc=f"{pilot.name} track {sim.track_seed}", disable=not progress, leave=False,
                mininterval=0.2 if sys.stderr.isatty() else 10.0)
     n = 0
     try:
@@ -189,7 +194,8 @@ def drive(sim: Simulator, pilot: Pilot, laps: int = 1, max_seconds: float | None
             collision_steps += gt.collision
             if gt.lap > prev_lap:
                 lap_times.append(gt.time_s - (sum(lap_times)))
-            bar.update(max(0, round(min(gt.progress_m, laps * tr.length_m)) - bar.n))
+            done = gt.time_s if by_time else min(gt.progress_m, laps * tr.length_m)
+            bar.update(max(0, round(done) - bar.n))
     finally:
         bar.close()
         for part in parts:

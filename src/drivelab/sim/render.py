@@ -52,12 +52,17 @@ class CameraRenderer:
         fh = np.hypot(dist[g], camera.config.height_m) / camera.focal_px
         level = np.floor(np.log2(np.maximum(np.sqrt(fv * fh) / world.m_per_px, 1.0))).astype(int)
         level = np.clip(level, 0, len(world.textures) - 1)
-        self.bands: list[tuple[int, int, int]] = []  # (first row, end row, mip level)
+        bands: list[list[int]] = []  # [first row, end row, mip level], far to near
         for r, lv in zip(g, level):
-            if self.bands and self.bands[-1][2] == lv:
-                self.bands[-1] = (self.bands[-1][0], r + 1, lv)
+            if bands and bands[-1][2] == lv:
+                bands[-1][1] = r + 1
             else:
-                self.bands.append((r, r + 1, lv))
+                bands.append([r, r + 1, int(lv)])
+        while len(bands) > 1 and bands[1][1] - bands[1][0] < 3:  # fold bands of 1-2 rows into the coarser one above
+            bands[0][1] = bands[1][1]
+            del bands[1]
+        self.bands = [(a, b, lv) for a, b, lv in bands]
+        self._row_shift = [np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]]) for r0, _, _ in self.bands]
         fog_start = 0.3 * cfg.max_view_m
         alpha = np.clip((dist[g] - fog_start) / (cfg.max_view_m - fog_start), 0.0, 1.0) ** 1.3
         hazy = np.nonzero(alpha > 1 / 256)[0]
@@ -86,7 +91,7 @@ class CameraRenderer:
         self._grass = tuple(int(c) for c in world.textures[-1].reshape(-1, 3).mean(axis=0))
         self._tan_half_hfov = (w / 2) / camera.focal_px
         self._fog_start = 0.3 * cfg.max_view_m
-        self._fog_list = self.fog.tolist()
+        self._hazed: dict[tuple[int, int], list] = {}
         self.mesh = mesh if mesh is not None else SceneMesh(world)
 
     def render(self, x: float, y: float, yaw: float, out: np.ndarray | None = None) -> np.ndarray:
@@ -99,9 +104,8 @@ class CameraRenderer:
         if self.ground_start > self.sky_rows:
             img[self.sky_rows: self.ground_start] = self._fog_u8
         pose = _affine(x, y, yaw) @ cam.H_ground_from_img
-        for r0, r1, lv in self.bands:
-            m = self._tex_from_world[lv] @ pose
-            m = m @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]])
+        for (r0, r1, lv), shift in zip(self.bands, self._row_shift):
+            m = self._tex_from_world[lv] @ pose @ shift
             cv2.warpPerspective(world.textures[lv], m, (w, r1 - r0), dst=img[r0:r1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=self._grass)
         if self.fog_end > self.ground_start:
@@ -139,7 +143,7 @@ class CameraRenderer:
         uv16 = p[:, :2] / np.maximum(depth, 1e-3)[:, None] * (k[0, 0] * 16, k[1, 1] * 16) + (k[0, 2] * 16, k[1, 2] * 16)
         pts = uv16.astype(np.int32)
         face_vis = (mesh.face_normal[fsel] @ cam_world > mesh.face_offset[fsel]).tolist()
-        fog_start, fog = self._fog_start, self._fog_list
+        fog_start, fog, hazed = self._fog_start, self.fog, self._hazed
         fog_span = self.world.config.max_view_m - fog_start
         uvl, dl = uv16.tolist(), depth.tolist()
         focal = cam.focal_px
@@ -149,10 +153,14 @@ class CameraRenderer:
             kind = mesh.kind[i]
             near = od < 30.0  # far objects are small: fewer details, no antialiasing
             aa = cv2.LINE_AA if near else cv2.LINE_8
-            colors = mesh.colors[i]  # this object's face colours, hazed with distance
-            if od > fog_start:
-                a = min((od - fog_start) / fog_span, 1.0) ** 1.3
-                colors = [[int(ch * (1 - a) + g * a) for ch, g in zip(col, fog)] for col in colors]
+            if od > fog_start:  # this object's face colours, hazed with distance (16 cached levels)
+                level = min(int((od - fog_start) / fog_span * 16), 16)
+                colors = hazed.get((i, level))
+                if colors is None:
+                    a = (level / 16) ** 1.3
+                    colors = hazed[(i, level)] = (mesh.face_color[mesh.face_range[i][0]: mesh.face_range[i][1]] * (1 - a) + fog * a).astype(np.int32).tolist()
+            else:
+                colors = mesh.colors[i]
             if min(dl[v0:v0 + nv]) < 0.3:  # a vertex behind the near plane: skip the object
                 pass
             elif kind == _K_TREE or kind == _K_LAMP or kind == _K_CONE:

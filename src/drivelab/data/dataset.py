@@ -1,0 +1,107 @@
+"""Training samples from driving logs: a torch ``Dataset`` and a ``DataLoader`` with workers.
+
+Each sample is (image uint8 CHW 66×200 in the preprocessing colour space, label float32).
+Augmentation randomness comes from ``Generator([seed, epoch, index])``, so a sample does not
+depend on which worker made it, and the same seed gives the same epoch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from drivelab.data.augment import Augmenter, AugmentConfig, SteeringGeometry, rig_cameras
+from drivelab.data.preprocess import PreprocessConfig, preprocess, read_rgb
+from drivelab.data.reader import DrivingLog
+from drivelab.data.udacity import IMAGE_COLUMNS
+
+Label = Literal["steering", "curvature"]
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    preprocess: PreprocessConfig = PreprocessConfig()
+    label: Label = "steering"  #: normalised steering, or the paper's and NVIDIA's curvature 1/r (1/m, right +)
+    throttle: bool = False  #: a second output for throttle
+
+
+class DrivingDataset(Dataset):
+    """Rows of a log as training samples; ``augment=None`` gives plain center frames (validation)."""
+
+    def __init__(self, log: DrivingLog, spec: SampleSpec | None = None, augment: AugmentConfig | None = None, seed: int = 0) -> None:
+        self.log, self.spec, self.seed = log, spec or SampleSpec(), seed
+        self.epoch = 0
+        meta = next((m for m in log.meta if m), None)
+        self.augmenter = Augmenter(augment, rig_cameras(meta)) if augment is not None else None
+        self.geometry = SteeringGeometry()
+        self._paths = {c: log.images(c) for c in IMAGE_COLUMNS}
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.log)
+
+    def sample(self, i: int) -> tuple[np.ndarray, float, float]:
+        """(preprocessed HWC uint8, label, throttle) of row i."""
+        log = self.log
+        steering = float(log.steering[i])
+        available = [c for c in IMAGE_COLUMNS if self._paths[c][i]]
+        if self.augmenter is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, int(i)])
+            cam = self.augmenter.choose_camera(available, rng)
+            img, steering = self.augmenter(read_rgb(self._paths[cam][i]), cam, steering, float(log.speed_mph[i]), rng)
+        else:
+            cam = "center" if "center" in available else available[0]
+            img = read_rgb(self._paths[cam][i])
+        label = self.geometry.curvature(steering) if self.spec.label == "curvature" else steering
+        return preprocess(img, self.spec.preprocess), label, float(log.throttle[i])
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        img, label, throttle = self.sample(i)
+        target = [label, throttle] if self.spec.throttle else [label]
+        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))), torch.tensor(target, dtype=torch.float32)
+
+
+def make_loader(dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = True, workers: int = 2, seed: int = 0,
+                drop_last: bool = False) -> DataLoader:
+    """A DataLoader with background workers (``workers=0``: in the main process)."""
+    gen = torch.Generator()
+    gen.manual_seed(seed)
+    # workers start from a clean interpreter ("forkserver"/"spawn"): forking a process whose OpenCV and
+    # torch thread pools are running can deadlock the children
+    ctx = None
+    if workers > 0:
+        import multiprocessing as mp
+
+        ctx = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, num_workers=workers, generator=gen, drop_last=drop_last,
+                      persistent_workers=workers > 0, prefetch_factor=4 if workers > 0 else None, pin_memory=False,
+                      worker_init_fn=_worker_init if workers > 0 else None, multiprocessing_context=ctx)
+
+
+def _worker_init(_: int) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one decode thread per worker: the workers already run in parallel
+    torch.set_num_threads(1)
+
+
+def split_by_row(n: int, val_fraction: float, seed: int = 0, block: int = 300) -> tuple[np.ndarray, np.ndarray]:
+    """Train/validation indices by contiguous blocks of rows (10 s at 30 fps), so that nearly identical
+    neighbouring frames do not land on both sides of the split."""
+    if not 0 <= val_fraction < 1:
+        raise ValueError(f"val fraction must be in [0, 1), got {val_fraction}")
+    blocks = np.arange(n) // block
+    nb = int(blocks.max()) + 1 if n else 0
+    rng = np.random.default_rng(seed)
+    n_val = int(round(nb * val_fraction))
+    if val_fraction > 0 and nb > 1:
+        n_val = max(n_val, 1)
+    val_blocks = rng.permutation(nb)[:n_val]
+    is_val = np.isin(blocks, val_blocks)
+    return np.nonzero(~is_val)[0], np.nonzero(is_val)[0]

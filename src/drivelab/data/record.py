@@ -1,0 +1,229 @@
+"""Recording expert drives in the Udacity simulator's format, plus drivelab's ground truth.
+
+Writes, per recorded frame: the JPEG images (each to a temporary name, then renamed, so a file
+under its final name is always complete), a row of ``ground_truth.csv``, and last a row of
+``driving_log.csv``, flushed. A recording killed at any moment (Ctrl-C or ``kill -9``) thus
+leaves a valid log whose every row has its images. JPEG encoding and file writes run on a
+background thread (OpenCV releases the GIL) while the main thread simulates and renders.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import queue
+import threading
+import time
+from dataclasses import asdict
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import cv2
+
+from drivelab.data.udacity import (GROUND_TRUTH_COLUMNS, GROUND_TRUTH_NAME, IMG_DIR, LOG_NAME, META_NAME, fmt, image_name,
+                                   stamp_of)
+from drivelab.driving import Step
+from drivelab.sim.simulator import SIM_VERSION, Simulator
+from drivelab.sim.vehicle import MPH_TO_MPS
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def camera_meta(sim: Simulator) -> dict[str, dict]:
+    """Intrinsics and extrinsics of every camera, as the data and cloning stages need them."""
+    out = {}
+    for name, cam in sim.cameras.items():
+        out[name] = {"config": asdict(cam.config), "K": cam.K.tolist(), "T_car_from_cam": cam.T_car_from_cam.tolist()}
+    return out
+
+
+class Recorder:
+    """A drive-loop part that writes frames at ``fps`` to a Udacity-style folder (appending)."""
+
+    def __init__(self, out_dir: str | os.PathLike[str], cameras: tuple[str, ...] = ("center", "left", "right"), fps: float = 30.0,
+                 header: bool = False, jpeg_quality: int = 90, clock_start: datetime | None = None, queue_size: int = 64,
+                 relative_paths: bool = False) -> None:
+        if not 0 < fps <= 1000:
+            raise ValueError(f"fps must be in (0, 1000], got {fps}")
+        if not cameras:
+            raise ValueError("record at least one camera")
+        self.out = Path(out_dir)
+        (self.out / IMG_DIR).mkdir(parents=True, exist_ok=True)
+        self.cameras, self.fps, self.quality = tuple(cameras), fps, int(jpeg_quality)
+        # the simulator writes absolute paths; relative ones (IMG/...) are like Udacity's sample data
+        self._img_prefix = f"{IMG_DIR}/" if relative_paths else str((self.out / IMG_DIR).resolve()) + os.sep
+        log_path = self.out / LOG_NAME
+        new_log = not log_path.exists() or log_path.stat().st_size == 0
+        self._ensure_newline(log_path)
+        self._log = open(log_path, "a", newline="", encoding="utf-8")
+        if header and new_log:
+            self._log.write("center,left,right,steering,throttle,brake,speed\n")
+            self._log.flush()
+        gt_path = self.out / GROUND_TRUTH_NAME
+        new_gt = not gt_path.exists() or gt_path.stat().st_size == 0
+        self._ensure_newline(gt_path)
+        self._gt = open(gt_path, "a", newline="", encoding="utf-8")
+        if new_gt:
+            self._gt.write(",".join(GROUND_TRUTH_COLUMNS) + "\n")
+            self._gt.flush()
+        # file names carry a clock that advances with simulated time, so they are unique per frame
+        # even though the simulator runs far faster than real time; appended recordings start later
+        latest = self._latest_stamp()
+        start = clock_start or datetime.now().replace(microsecond=0)
+        if latest is not None and start <= latest:
+            start = latest.replace(microsecond=0) + timedelta(seconds=2)
+        self._clock = start
+        self._last_when: datetime | None = None
+        self._next_t = 0.0
+        self.rows = 0
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._writer, name="drivelab-recorder", daemon=True)
+        self._thread.start()
+        self._sim: Simulator | None = None
+
+    @staticmethod
+    def _ensure_newline(path: Path) -> None:
+        """A log cut mid-row by a kill ends without a newline: drop that partial row before appending."""
+        if not path.exists() or path.stat().st_size == 0:
+            return
+        with open(path, "rb+") as f:
+            data = f.read()
+            if not data.endswith(b"\n"):
+                f.truncate(data.rfind(b"\n") + 1)
+
+    def _latest_stamp(self) -> datetime | None:
+        stamps = [stamp_of(n) for n in os.listdir(self.out / IMG_DIR)]
+        stamps = [s for s in stamps if s is not None]
+        return max(stamps) if stamps else None
+
+    def start_track(self, sim: Simulator, settings: dict) -> None:
+        """Called once per recorded drive: writes ``drivelab.json`` (atomically) with the rig and the track."""
+        self._sim = sim
+        self._next_t = 0.0
+        if self._last_when is not None:  # the next drive's clock starts after the previous one's last frame
+            self._clock = max(self._clock, self._last_when.replace(microsecond=0) + timedelta(seconds=2))
+        meta_path = self.out / META_NAME
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {"format": "udacity-driving-log", "recordings": []}
+        meta.update({"simulator": "drivelab", "simulator_version": SIM_VERSION, "fps": self.fps, "cameras": camera_meta(sim),
+                     "dt_s": sim.config.dt_s, "track_config": asdict(sim.config.track), "world_config": asdict(sim.config.world)})
+        meta["recordings"].append({"track": sim.track_seed, "started": self._clock.isoformat(timespec="milliseconds"), **settings})
+        meta["tracks"] = sorted({r["track"] for r in meta["recordings"]})
+        atomic_write_text(meta_path, json.dumps(meta, indent=2))
+
+    def on_step(self, step: Step) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"recording to {self.out} failed") from self._error
+        gt = step.gt
+        if gt.time_s + 1e-9 < self._next_t:
+            return
+        self._next_t += 1.0 / self.fps
+        sim = step.sim
+        label = step.label or step.controls
+        when = self._clock + timedelta(seconds=gt.time_s)
+        self._last_when = when
+        frames = sim.render(list(self.cameras))
+        names = {c: image_name(c, when) for c in self.cameras}
+        curvature = sim.vehicle.curvature_inv_m(label.steering)
+        row = [self._img_prefix + names[c] if c in names else "" for c in ("center", "left", "right")]
+        log_row = row + [fmt(label.steering), fmt(label.throttle), fmt(label.brake), fmt(gt.speed_mps / MPH_TO_MPS)]
+        gt_row = [row[0] or row[1] or row[2], str(sim.track_seed), fmt(gt.time_s), fmt(gt.lateral_offset_m), fmt(gt.heading_error_rad),
+                  fmt(curvature), fmt(gt.lane_curvature_inv_m), fmt(gt.x_m), fmt(gt.y_m), fmt(gt.yaw_rad), fmt(gt.speed_mps),
+                  fmt(step.controls.steering)]
+        self._queue.put((frames, names, log_row, gt_row))
+
+    def _writer(self) -> None:
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.quality]
+        img_dir = self.out / IMG_DIR
+        log_w, gt_w = csv.writer(self._log, lineterminator="\n"), csv.writer(self._gt, lineterminator="\n")
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is not None:
+                continue  # drain after a failure
+            try:
+                frames, names, log_row, gt_row = item
+                for cam, img in frames.items():
+                    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), params)
+                    if not ok:
+                        raise OSError(f"JPEG encoding failed for {names[cam]}")
+                    atomic_write_bytes(img_dir / names[cam], buf.tobytes())
+                gt_w.writerow(gt_row)
+                self._gt.flush()
+                log_w.writerow(log_row)  # last: a row appears only once everything it names is on disk
+                self._log.flush()
+                self.rows += 1
+            except BaseException as e:  # reported on the main thread at the next step or at close
+                self._error = e
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        self._log.close()
+        self._gt.close()
+        if self._error is not None:
+            raise RuntimeError(f"recording to {self.out} failed") from self._error
+
+
+class _TrackRecorder:
+    """Adapts one Recorder to one drive (the drive loop closes its parts when it ends)."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def on_step(self, step: Step) -> None:
+        self.recorder.on_step(step)
+
+    def close(self) -> None:
+        pass
+
+
+def record(out_dir: str | os.PathLike[str], tracks: list[int], laps: int | None = 1, seconds: float | None = None, fps: float = 30.0,
+           noise_std: float = 0.0, speed_mph: float = 20.0, cameras: tuple[str, ...] = ("center", "left", "right"), header: bool = False,
+           sim_config=None, seed: int = 0, progress: bool = True, clock_start: datetime | None = None,  # noqa: ANN001
+           relative_paths: bool = False) -> dict:
+    """Drive the expert on each track and append the frames to ``out_dir``. Returns a summary."""
+    from drivelab.driving import ExpertPilot, drive
+    from drivelab.sim.camera import select_cameras
+    from drivelab.sim.expert import ExpertConfig
+    from drivelab.sim.simulator import SimConfig
+
+    cfg = sim_config or SimConfig()
+    select_cameras(cfg.cameras, list(cameras))  # unknown names fail before anything is written
+    if fps > 1 / cfg.dt_s + 1e-9:
+        from dataclasses import replace
+
+        cfg = replace(cfg, dt_s=1.0 / fps)
+    wall = time.perf_counter()
+    rec = Recorder(out_dir, cameras=cameras, fps=fps, header=header, clock_start=clock_start, relative_paths=relative_paths)
+    results = []
+    try:
+        for k, track in enumerate(tracks):
+            sim = Simulator(track, cfg)
+            rec.start_track(sim, {"laps": laps, "seconds": seconds, "noise_std": noise_std, "speed_mph": speed_mph, "seed": seed + k})
+            pilot = ExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed + k)
+            res = drive(sim, pilot, laps=laps, max_seconds=seconds, parts=[_TrackRecorder(rec)], progress=progress)
+            results.append(res.summary())
+    finally:
+        rec.close()
+    wall = time.perf_counter() - wall
+    simulated = sum(r["elapsed_s"] for r in results)
+    return {"rows": rec.rows, "out": str(out_dir), "drives": results, "wall_s": wall, "realtime_factor": simulated / wall if wall else 0.0}
+
