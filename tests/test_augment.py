@@ -88,3 +88,20 @@ def test_augmenter_is_deterministic_by_seed():
     c = aug(img, "left", 0.1, 20.0, np.random.default_rng([7, 1, 3]))
     assert np.array_equal(a[0], b[0]) and a[1] == b[1]
     assert not np.array_equal(a[0], c[0])
+
+
+def test_composed_warp_equals_shift_then_preprocess():
+    from drivelab.data.augment import _shifted_input
+    from drivelab.data.preprocess import crop_resize
+
+    sim = Simulator(5, SimConfig(world=WorldConfig(scenery=False)))
+    cam = sim.cameras["center"]
+    x, y, yaw = sim.track.lane_pose(80.0)
+    frame = sim.render_pose("center", x, y, yaw)
+    pre = PreprocessConfig()
+    direct = _shifted_input(frame, cam, 0.4, 0.03, pre).astype(int)
+    two_step = crop_resize(shift_viewpoint(frame, cam, 0.4, 0.03), pre).astype(int)
+    assert (np.abs(direct - two_step).max(axis=2) <= 25).mean() > 0.97
+    # no shift: the composed warp is the plain crop and resize
+    same = _shifted_input(frame, cam, 0.0, 0.0, pre).astype(int)
+    assert (np.abs(same - crop_resize(frame, pre).astype(int)).max(axis=2) <= 25).mean() > 0.97

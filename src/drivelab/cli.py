@@ -140,27 +140,6 @@ def cmd_frames(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")
-    p.add_argument("--quick", action="store_true", help="a short smoke run")
-    p.add_argument("--track", type=int, default=3)
-
-
-@command("demo", "the main job: drive the expert around a track, write a video and a summary", _demo_args)
-def cmd_demo(args: argparse.Namespace) -> int:
-    from drivelab.driving import ExpertPilot, VideoPart, drive
-    from drivelab.sim.simulator import Simulator
-
-    args.out.mkdir(parents=True, exist_ok=True)
-    sim = Simulator(args.track)
-    video = args.out / "expert_lap.mp4"
-    result = drive(sim, ExpertPilot(), laps=1, max_seconds=20.0 if args.quick else None, parts=[VideoPart(str(video))])
-    (args.out / "summary.json").write_text(json.dumps(result.summary(), indent=2))
-    print(f"expert on track {args.track}: {result.laps_completed} lap(s), max |d| {result.max_abs_offset_m:.3f} m, "
-          f"mean speed {result.mean_speed_mph:.1f} mph; wrote {video} and {args.out / 'summary.json'}")
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     from drivelab import __version__
 

@@ -1,4 +1,4 @@
-"""Video files and the dashboard frame (cameras, top-down map, telemetry) shown in them."""
+"""Video files (H.264 MP4) and the dashboard frame (cameras, top-down map, telemetry) shown in them."""
 
 from __future__ import annotations
 
@@ -10,31 +10,45 @@ import numpy as np
 
 
 class VideoWriter:
-    """MP4 (MPEG-4 part 2) writer for RGB frames; the file is complete once closed."""
+    """H.264 MP4 writer for RGB frames (PyAV's bundled FFmpeg, playable in browsers); complete once closed."""
 
-    def __init__(self, path: str | os.PathLike[str], fps: float = 30.0) -> None:
+    def __init__(self, path: str | os.PathLike[str], fps: float = 30.0, crf: int = 23) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.fps = fps
-        self._writer: cv2.VideoWriter | None = None
+        self.fps, self.crf = fps, crf
+        self._tmp = self.path.with_name(f".{self.path.stem}.tmp{self.path.suffix or '.mp4'}")
+        self._container = None
+        self._stream = None
         self.frames = 0
 
     def write(self, frame_rgb: np.ndarray) -> None:
+        import av
+
         h, w = frame_rgb.shape[:2]
-        if self._writer is None:
-            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
-            if not self._writer.isOpened():
-                raise OSError(f"cannot open video file {self.path} for writing (MP4/mp4v)")
+        if self._container is None:
+            if h % 2 or w % 2:
+                raise ValueError(f"video frames need even sizes for H.264, got {w}x{h} for {self.path}")
+            from fractions import Fraction
+
+            self._container = av.open(str(self._tmp), mode="w", format="mp4")
+            self._stream = self._container.add_stream("libx264", rate=Fraction(self.fps).limit_denominator(1000))
+            self._stream.width, self._stream.height, self._stream.pix_fmt = w, h, "yuv420p"
+            self._stream.options = {"crf": str(self.crf), "preset": "veryfast"}
             self._size = (w, h)
         if (w, h) != self._size:
             raise ValueError(f"video frame size changed from {self._size} to {(w, h)} in {self.path}")
-        self._writer.write(cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2BGR))
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_rgb), format="rgb24")
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
         self.frames += 1
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
+        if self._container is not None:
+            for packet in self._stream.encode():
+                self._container.mux(packet)
+            self._container.close()
+            self._container = None
+            os.replace(self._tmp, self.path)  # the final name only ever holds a complete file
 
     def __enter__(self) -> VideoWriter:
         return self

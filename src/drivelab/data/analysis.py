@@ -49,13 +49,15 @@ class LogStats:
 
 def stats(log: DrivingLog) -> LogStats:
     t = log.timestamps_s()
-    duration = 0.0
+    duration, intervals = 0.0, 0
     for src in np.unique(log.source):  # sum per log; gaps between appended recordings do not count
         ts = np.sort(t[(log.source == src) & np.isfinite(t)])
         if len(ts) > 1:
             gaps = np.diff(ts)
-            duration += float(gaps[gaps < 1.5].sum())
-    fps = (len(log) - len(np.unique(log.source))) / duration if duration > 0 else float("nan")
+            kept = gaps[gaps <= 5 * np.median(gaps)]  # pauses between appended drives do not count
+            duration += float(kept.sum())
+            intervals += len(kept)
+    fps = intervals / duration if duration > 0 else float("nan")
     s = log.steering.astype(np.float64)
     return LogStats(rows=len(log), duration_s=duration, effective_fps=fps, mean_speed_mph=float(log.speed_mph.mean()),
                     max_speed_mph=float(log.speed_mph.max()), steering_mean=float(s.mean()), steering_std=float(s.std()),
@@ -123,9 +125,12 @@ def sample_grid(log: DrivingLog, path: Path, n: int = 4, seed: int = 0, augment:
     for i in sorted(picks):
         raw = read_rgb(log.center[i])
         cam = aug.choose_camera([c for c in ("center", "left", "right") if log.images(c)[i]], rng)
-        img_aug, s_aug = aug(read_rgb(log.images(cam)[i]), cam, float(log.steering[i]), float(log.speed_mph[i]), rng)
-        p = cv2.cvtColor(preprocess(raw, pre), cv2.COLOR_YUV2RGB) if pre.color == "yuv" else preprocess(raw, pre)
-        pa = cv2.cvtColor(preprocess(img_aug, pre), cv2.COLOR_YUV2RGB) if pre.color == "yuv" else preprocess(img_aug, pre)
+        img_aug, s_aug = aug(read_rgb(log.images(cam)[i]), cam, float(log.steering[i]), float(log.speed_mph[i]), rng, pre)
+        p = preprocess(raw, pre)
+        if pre.color == "yuv":  # shown as the model sees it, converted back for the eye
+            p, pa = cv2.cvtColor(p, cv2.COLOR_YUV2RGB), cv2.cvtColor(img_aug, cv2.COLOR_YUV2RGB)
+        else:
+            pa = img_aug
         h = raw.shape[0]
         scale = h / p.shape[0]
         size = (int(p.shape[1] * scale), h)

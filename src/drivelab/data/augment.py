@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 
 from drivelab import _validate as v
+from drivelab.data.preprocess import PreprocessConfig, crop_resize, output_from_frame, to_model_colors
 from drivelab.sim.camera import Camera, CameraConfig, udacity_rig
-from drivelab.sim.vehicle import MPH_TO_MPS, VehicleConfig
+from drivelab.sim.vehicle import MPH_TO_MPS, Vehicle, VehicleConfig
 
 
 def recovery_curvature(offset_m: float, heading_rad: float, speed_mps: float, recovery_s: float = 2.0, min_distance_m: float = 5.0) -> float:
@@ -32,13 +33,13 @@ class SteeringGeometry:
     """Steering command <-> path curvature for the recording car (positive = right, as the logs)."""
 
     def __init__(self, vehicle: VehicleConfig | None = None) -> None:
-        self.vehicle = vehicle or VehicleConfig()
+        self._car = Vehicle(vehicle)
 
     def curvature(self, steering: float) -> float:
-        return math.tan(steering * self.vehicle.max_wheel_angle_rad) / self.vehicle.wheelbase_m
+        return self._car.curvature_inv_m(steering)
 
     def steering(self, curvature_right: float) -> float:
-        return max(-1.0, min(1.0, math.atan(curvature_right * self.vehicle.wheelbase_m) / self.vehicle.max_wheel_angle_rad))
+        return max(-1.0, min(1.0, self._car.steering_for_curvature(curvature_right)))
 
     def corrected(self, steering: float, offset_m: float, heading_rad: float, speed_mps: float, recovery_s: float = 2.0) -> float:
         """The command for a car displaced by (offset, heading) from where ``steering`` was recorded."""
@@ -176,22 +177,49 @@ class Augmenter:
             return self.geometry.corrected(steering, offset, 0.0, speed_mps, cfg.recovery_s)
         return max(-1.0, min(1.0, steering + math.copysign(float(cfg.side_correction), offset)))  # left camera: + (steer right)
 
-    def __call__(self, img: np.ndarray, camera: str, steering: float, speed_mph: float, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        cfg = self.config
+    def __call__(self, img: np.ndarray, camera: str, steering: float, speed_mph: float, rng: np.random.Generator,
+                 pre: PreprocessConfig | None = None) -> tuple[np.ndarray, float]:
+        """A full RGB frame of ``camera`` -> (augmented model input in ``pre``'s size and colours, label).
+
+        The viewpoint shift is composed with the crop and resize into one warp straight to the
+        model's input size; the photometric augmentations then run on the small image.
+        """
+        cfg, pre = self.config, pre or PreprocessConfig()
         speed = speed_mph * MPH_TO_MPS
         steering = self.side_camera_steering(camera, steering, speed)
+        if cfg.translate_prob and rng.random() < cfg.translate_prob:
+            img, steering = translate(img, steering, rng)
         if cfg.viewpoint_prob and rng.random() < cfg.viewpoint_prob and camera in self.cameras:
             shift = float(np.clip(rng.normal(0, cfg.shift_std_m), -2.5 * cfg.shift_std_m, 2.5 * cfg.shift_std_m))
             yaw_std = math.radians(cfg.yaw_std_deg)
             yaw = float(np.clip(rng.normal(0, yaw_std), -2.5 * yaw_std, 2.5 * yaw_std))
-            img = shift_viewpoint(img, self.cameras[camera], shift, yaw)
+            small = _shifted_input(img, self.cameras[camera], shift, yaw, pre)
             steering = self.geometry.corrected(steering, shift, yaw, speed, cfg.recovery_s)
-        if cfg.translate_prob and rng.random() < cfg.translate_prob:
-            img, steering = translate(img, steering, rng)
+        else:
+            small = crop_resize(img, pre)
         if cfg.flip_prob and rng.random() < cfg.flip_prob:
-            img, steering = flip(img, steering)
+            small, steering = flip(small, steering)
         if cfg.brightness_prob and rng.random() < cfg.brightness_prob:
-            img = brightness(img, rng, *cfg.brightness_range)
+            small = brightness(small, rng, *cfg.brightness_range)
         if cfg.shadow_prob and rng.random() < cfg.shadow_prob:
-            img = shadow(img, rng, *cfg.shadow_range)
-        return img, steering
+            small = shadow(small, rng, *cfg.shadow_range)
+        return to_model_colors(small, pre), steering
+
+
+def _shifted_input(img: np.ndarray, camera: Camera, shift_m: float, yaw_rad: float, pre: PreprocessConfig) -> np.ndarray:
+    """crop_resize(shift_viewpoint(img)) in one warp per region (ground rows, and sky rows if the crop keeps any)."""
+    h, w = img.shape[:2]
+    if (h, w) != (camera.height, camera.width):
+        raise ValueError(f"image {(h, w)} does not match camera {camera.name!r} ({camera.height}, {camera.width})")
+    h_ground, h_sky = viewpoint_homographies(camera, shift_m, yaw_rad)
+    frame_from_out = np.linalg.inv(output_from_frame(h, w, pre))
+    out = np.empty((pre.height_px, pre.width_px, 3), np.uint8)
+    # output rows whose full-frame row lies above the horizon see the sky
+    rows_full = frame_from_out[1, 1] * np.arange(pre.height_px) + frame_from_out[1, 2]
+    split = int(np.searchsorted(rows_full, camera.horizon_row, side="right"))
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    for r0, r1, hom in ((0, split, h_sky), (split, pre.height_px, h_ground)):
+        if r1 > r0:
+            m = hom @ frame_from_out @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]])
+            cv2.warpPerspective(img, m, (pre.width_px, r1 - r0), dst=out[r0:r1], flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    return out

@@ -2,7 +2,9 @@
 
 Each sample is (image uint8 CHW 66×200 in the preprocessing colour space, label float32).
 Augmentation randomness comes from ``Generator([seed, epoch, index])``, so a sample does not
-depend on which worker made it, and the same seed gives the same epoch.
+depend on which worker made it, and the same seed gives the same epoch. The epoch travels in
+the index (``epoch * len + row``, from :class:`EpochSampler`), since persistent workers hold
+their own copy of the dataset.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from drivelab.data.augment import Augmenter, AugmentConfig, SteeringGeometry, rig_cameras
 from drivelab.data.preprocess import PreprocessConfig, preprocess, read_rgb
@@ -46,32 +48,48 @@ class DrivingDataset(Dataset):
     def __len__(self) -> int:
         return len(self.log)
 
-    def sample(self, i: int) -> tuple[np.ndarray, float, float]:
-        """(preprocessed HWC uint8, label, throttle) of row i."""
+    def sample(self, i: int, epoch: int | None = None) -> tuple[np.ndarray, float, float]:
+        """(preprocessed HWC uint8, label, throttle) of row i in an epoch (default: the current one)."""
         log = self.log
         steering = float(log.steering[i])
         available = [c for c in IMAGE_COLUMNS if self._paths[c][i]]
         if self.augmenter is not None:
-            rng = np.random.default_rng([self.seed, self.epoch, int(i)])
+            rng = np.random.default_rng([self.seed, self.epoch if epoch is None else epoch, int(i)])
             cam = self.augmenter.choose_camera(available, rng)
-            img, steering = self.augmenter(read_rgb(self._paths[cam][i]), cam, steering, float(log.speed_mph[i]), rng)
+            x, steering = self.augmenter(read_rgb(self._paths[cam][i]), cam, steering, float(log.speed_mph[i]), rng, self.spec.preprocess)
         else:
             cam = "center" if "center" in available else available[0]
-            img = read_rgb(self._paths[cam][i])
+            x = preprocess(read_rgb(self._paths[cam][i]), self.spec.preprocess)
         label = self.geometry.curvature(steering) if self.spec.label == "curvature" else steering
-        return preprocess(img, self.spec.preprocess), label, float(log.throttle[i])
+        return x, label, float(log.throttle[i])
 
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
-        img, label, throttle = self.sample(i)
+    def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        epoch, i = divmod(int(k), len(self))
+        img, label, throttle = self.sample(i, self.epoch + epoch)
         target = [label, throttle] if self.spec.throttle else [label]
         return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))), torch.tensor(target, dtype=torch.float32)
 
 
+class EpochSampler(Sampler[int]):
+    """Row order of an epoch (seeded permutation, or in order), with the epoch encoded in each index."""
+
+    def __init__(self, n: int, seed: int = 0, shuffle: bool = True) -> None:
+        self.n, self.seed, self.shuffle, self.epoch = n, seed, shuffle, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __iter__(self):  # noqa: ANN204
+        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else np.arange(self.n)
+        return iter((self.epoch * self.n + order).tolist())
+
+    def __len__(self) -> int:
+        return self.n
+
+
 def make_loader(dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = True, workers: int = 2, seed: int = 0,
                 drop_last: bool = False) -> DataLoader:
-    """A DataLoader with background workers (``workers=0``: in the main process)."""
-    gen = torch.Generator()
-    gen.manual_seed(seed)
+    """A DataLoader with background workers (``workers=0``: in the main process); ``loader.sampler.set_epoch(e)``."""
     # workers start from a clean interpreter ("forkserver"/"spawn"): forking a process whose OpenCV and
     # torch thread pools are running can deadlock the children
     ctx = None
@@ -79,7 +97,7 @@ def make_loader(dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = T
         import multiprocessing as mp
 
         ctx = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, num_workers=workers, generator=gen, drop_last=drop_last,
+    return DataLoader(dataset, batch_size=batch_size, sampler=EpochSampler(len(dataset), seed, shuffle), num_workers=workers, drop_last=drop_last,
                       persistent_workers=workers > 0, prefetch_factor=4 if workers > 0 else None, pin_memory=False,
                       worker_init_fn=_worker_init if workers > 0 else None, multiprocessing_context=ctx)
 

@@ -51,12 +51,31 @@ def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def preprocess(img_rgb: np.ndarray, config: PreprocessConfig | None = None) -> np.ndarray:
-    """(H, W, 3) RGB uint8 -> (66, 200, 3) uint8 in the model's colour space."""
+def crop_rows(height: int, config: PreprocessConfig) -> tuple[int, int]:
+    return int(round(config.crop_top * height)), int(round(config.crop_bottom * height))
+
+
+def crop_resize(img_rgb: np.ndarray, config: PreprocessConfig | None = None) -> np.ndarray:
+    """Crop sky and hood, resize to the model's input size; still RGB."""
     cfg = config or PreprocessConfig()
     if img_rgb.ndim != 3 or img_rgb.shape[2] != 3 or img_rgb.dtype != np.uint8:
         raise ValueError(f"preprocess expects an (H, W, 3) uint8 RGB image, got {img_rgb.shape} {img_rgb.dtype}")
-    h = img_rgb.shape[0]
-    crop = img_rgb[int(round(cfg.crop_top * h)): int(round(cfg.crop_bottom * h))]
-    out = cv2.resize(crop, (cfg.width_px, cfg.height_px), interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(out, cv2.COLOR_RGB2YUV) if cfg.color == "yuv" else out
+    top, bottom = crop_rows(img_rgb.shape[0], cfg)
+    return cv2.resize(img_rgb[top:bottom], (cfg.width_px, cfg.height_px), interpolation=cv2.INTER_AREA)
+
+
+def output_from_frame(height: int, width: int, config: PreprocessConfig) -> np.ndarray:
+    """3×3 affine from full-frame pixels to model-input pixels (crop + resize, pixel centers at integers)."""
+    top, bottom = crop_rows(height, config)
+    sx, sy = config.width_px / width, config.height_px / (bottom - top)
+    return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, (0.5 - top) * sy - 0.5], [0.0, 0.0, 1.0]])
+
+
+def to_model_colors(img_rgb: np.ndarray, config: PreprocessConfig | None = None) -> np.ndarray:
+    cfg = config or PreprocessConfig()
+    return cv2.cvtColor(img_rgb, cv2.COLOR_RGB2YUV) if cfg.color == "yuv" else img_rgb
+
+
+def preprocess(img_rgb: np.ndarray, config: PreprocessConfig | None = None) -> np.ndarray:
+    """(H, W, 3) RGB uint8 -> (66, 200, 3) uint8 in the model's colour space."""
+    return to_model_colors(crop_resize(img_rgb, config), config)

@@ -86,7 +86,7 @@ class Recorder:
         latest = self._latest_stamp()
         start = clock_start or datetime.now().replace(microsecond=0)
         if latest is not None and start <= latest:
-            start = latest.replace(microsecond=0) + timedelta(seconds=2)
+            start = latest + timedelta(seconds=2)
         self._clock = start
         self._last_when: datetime | None = None
         self._next_t = 0.0
@@ -117,7 +117,7 @@ class Recorder:
         self._sim = sim
         self._next_t = 0.0
         if self._last_when is not None:  # the next drive's clock starts after the previous one's last frame
-            self._clock = max(self._clock, self._last_when.replace(microsecond=0) + timedelta(seconds=2))
+            self._clock = max(self._clock, self._last_when + timedelta(seconds=2))
         meta_path = self.out / META_NAME
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {"format": "udacity-driving-log", "recordings": []}
         meta.update({"simulator": "drivelab", "simulator_version": SIM_VERSION, "fps": self.fps, "cameras": camera_meta(sim),

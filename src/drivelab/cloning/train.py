@@ -1,0 +1,305 @@
+"""Training PilotNet on driving logs: checkpoints, early stopping, resume, ONNX export.
+
+MODEL_DIR holds ``model.safetensors`` (best weights by validation loss), ``model.json``
+(architecture, preprocessing, camera, label, augmentation, data fingerprint, history),
+``loss.png`` and ``model.onnx``; ``checkpoint/`` holds the last completed epoch (weights and
+optimizer, as safetensors, and ``state.json``). Every file is written to a temporary name and
+renamed, and the state names the checkpoint file it belongs to, so a run killed at any moment
+resumes (``resume=True``) from its last completed epoch. Augmentation, shuffling and dropout are
+seeded per epoch, so a resumed run continues exactly as the uninterrupted one would have.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
+
+from drivelab.cloning.model import PilotNet, parameter_count
+from drivelab.data.augment import AugmentConfig
+from drivelab.data.dataset import DrivingDataset, SampleSpec, make_loader, split_by_row
+from drivelab.data.preprocess import PreprocessConfig
+from drivelab.data.reader import DrivingLog, read_logs
+from drivelab.data.record import atomic_write_text
+
+MODEL_FORMAT = "drivelab-pilotnet"
+MODEL_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch: int = 64
+    lr: float = 1e-4
+    val: float = 0.2  #: validation fraction (blocks of consecutive rows)
+    seed: int = 0
+    patience: int = 5  #: epochs without a better validation loss before stopping
+    label: str = "steering"  #: or "curvature" (1/r, the paper's and NVIDIA's label)
+    throttle: bool = False  #: a second output for throttle
+    balance: float | None = None  #: keep only this fraction of near-zero-steering rows
+    workers: int | None = None  #: loader processes (default: leave one core to training)
+    threads: int | None = None  #: torch threads (default: torch's)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+
+    def __post_init__(self) -> None:
+        for f in ("epochs", "batch", "patience"):
+            if not isinstance(getattr(self, f), int) or getattr(self, f) < 1:
+                raise ValueError(f"TrainConfig.{f} must be an integer >= 1, got {getattr(self, f)!r}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"TrainConfig.lr must be positive, got {self.lr!r}")
+        if not 0 <= self.val < 1:
+            raise ValueError(f"TrainConfig.val must be in [0, 1), got {self.val!r}")
+        if self.label not in ("steering", "curvature"):
+            raise ValueError(f"TrainConfig.label must be 'steering' or 'curvature', got {self.label!r}")
+
+    def resume_key(self) -> dict:
+        """The settings a resumed run must share with the interrupted one."""
+        d = asdict(self)
+        for k in ("epochs", "patience", "workers", "threads"):
+            d.pop(k)
+        return json.loads(json.dumps(d))
+
+
+@dataclass
+class TrainResult:
+    model_dir: Path
+    epochs_done: int
+    best_epoch: int
+    train_mse: list[float]
+    val_mse: list[float]
+    stopped_early: bool
+    samples_per_s: float
+
+
+def _atomic_save(tensors: dict[str, torch.Tensor], path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, path)
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """Adam's state as named tensors (safetensors) plus JSON-able scalars: no pickle anywhere."""
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for pid, st in sd["state"].items():
+        for k, val in st.items():
+            if torch.is_tensor(val) and val.dim() > 0:
+                tensors[f"opt.{pid}.{k}"] = val
+            else:
+                scalars[f"{pid}.{k}"] = float(val)
+    return tensors, {"scalars": scalars, "param_groups": sd["param_groups"]}
+
+
+def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    state: dict[int, dict] = {}
+    for key, val in tensors.items():
+        if key.startswith("opt."):
+            _, pid, k = key.split(".", 2)
+            state.setdefault(int(pid), {})[k] = val
+    for key, val in meta["scalars"].items():
+        pid, k = key.split(".", 1)
+        state.setdefault(int(pid), {})[k] = torch.tensor(val)
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def camera_of(log: DrivingLog) -> dict | None:
+    meta = next((m for m in log.meta if m), None)
+    if meta and "cameras" in meta and "center" in meta["cameras"]:
+        return meta["cameras"]["center"]["config"]
+    return None
+
+
+def train(data: list[str | os.PathLike[str]], model_dir: str | os.PathLike[str], config: TrainConfig | None = None, resume: bool = False,
+          progress: bool = True, log_fn=print) -> TrainResult:  # noqa: ANN001
+    cfg = config or TrainConfig()
+    out = Path(model_dir)
+    ck_dir = out / "checkpoint"
+    state_path = ck_dir / "state.json"
+    if out.exists() and (out / "model.json").exists() and not resume and state_path.exists():
+        raise FileExistsError(f"{out} already holds a training run; pass --resume to continue it or choose another folder")
+    ck_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+
+    log = read_logs(list(data))
+    if cfg.balance is not None:
+        from drivelab.data.analysis import balance_zero_steering
+
+        log = balance_zero_steering(log, cfg.balance, seed=cfg.seed)
+    fingerprint = log.fingerprint()
+    tr_idx, va_idx = split_by_row(len(log), cfg.val, seed=cfg.seed)
+    spec = SampleSpec(preprocess=cfg.preprocess, label=cfg.label, throttle=cfg.throttle)
+    train_ds = DrivingDataset(log.subset(tr_idx), spec, augment=cfg.augment, seed=cfg.seed)
+    val_ds = DrivingDataset(log.subset(va_idx), spec, augment=None) if len(va_idx) else None
+    workers = cfg.workers if cfg.workers is not None else min(2, max(1, (os.cpu_count() or 2) - 1))
+
+    torch.manual_seed(cfg.seed)
+    model = PilotNet(outputs=2 if cfg.throttle else 1).to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    history: dict = {"train_mse": [], "val_mse": [], "best_val": None, "best_epoch": 0, "bad_epochs": 0}
+    start_epoch = 0
+    if resume and state_path.exists():
+        state = json.loads(state_path.read_text())
+        if state["config"] != cfg.resume_key():
+            raise ValueError(f"{out}: --resume with other training settings than the interrupted run "
+                             f"(saved: {state['config']}, now: {cfg.resume_key()})")
+        if state["data_fingerprint"] != fingerprint:
+            raise ValueError(f"{out}: --resume with other data than the interrupted run (fingerprint {state['data_fingerprint']} "
+                             f"vs {fingerprint})")
+        tensors = load_file(str(ck_dir / state["checkpoint"]))
+        model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+        _load_optimizer(opt, tensors, state["optimizer"])
+        history, start_epoch = state["history"], state["epoch"]
+        log_fn(f"resuming {out} after epoch {start_epoch}")
+
+    n_params = parameter_count(model)
+    rate = 0.0
+    stopped_early = False
+    loader = None
+    for epoch in range(start_epoch, cfg.epochs):
+        if history["bad_epochs"] >= cfg.patience:
+            stopped_early = True
+            break
+        torch.manual_seed(cfg.seed * 1000 + epoch)  # dropout of this epoch
+        if loader is None:
+            loader = make_loader(train_ds, batch_size=cfg.batch, shuffle=True, workers=workers, seed=cfg.seed)
+        loader.sampler.set_epoch(epoch)  # this epoch's order and augmentations
+        model.train()
+        total, seen = 0.0, 0
+        t0 = time.perf_counter()
+        bar = tqdm(total=len(train_ds), unit="sample", desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False,
+                   mininterval=0.5 if sys.stderr.isatty() else 30.0)
+        for x, y in loader:
+            x = x.contiguous(memory_format=torch.channels_last)
+            opt.zero_grad(set_to_none=True)
+            loss = torch.nn.functional.mse_loss(model(x), y)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(x)
+            seen += len(x)
+            bar.update(len(x))
+            bar.set_postfix(mse=f"{total / seen:.5f}")
+        bar.close()
+        rate = seen / (time.perf_counter() - t0)
+        train_mse = total / max(seen, 1)
+        val_mse = evaluate_mse(model, val_ds, cfg.batch) if val_ds is not None else train_mse
+        history["train_mse"].append(train_mse)
+        history["val_mse"].append(val_mse)
+        improved = history["best_val"] is None or val_mse < history["best_val"]
+        if improved:
+            history["best_val"], history["best_epoch"], history["bad_epochs"] = val_mse, epoch + 1, 0
+            _atomic_save(model.state_dict(), out / "model.safetensors")
+        else:
+            history["bad_epochs"] += 1
+        # the epoch's checkpoint, then the state that names it, then the old checkpoint goes
+        ck_name = f"last-{epoch + 1:04d}.safetensors"
+        opt_tensors, opt_meta = _optimizer_tensors(opt)
+        _atomic_save({**{f"model.{k}": v for k, v in model.state_dict().items()}, **opt_tensors}, ck_dir / ck_name)
+        atomic_write_text(state_path, json.dumps({"epoch": epoch + 1, "checkpoint": ck_name, "history": history, "optimizer": opt_meta,
+                                                  "config": cfg.resume_key(), "data_fingerprint": fingerprint}))
+        for old in ck_dir.glob("last-*.safetensors"):
+            if old.name != ck_name:
+                old.unlink()
+        _write_model_json(out, cfg, log, fingerprint, n_params, history, epoch + 1, data)
+        plot_loss(history, out / "loss.png")
+        log_fn(f"epoch {epoch + 1}: train mse {train_mse:.5f}, val mse {val_mse:.5f}{' (best)' if improved else ''}, {rate:.0f} samples/s")
+    else:
+        stopped_early = history["bad_epochs"] >= cfg.patience and len(history["train_mse"]) < cfg.epochs
+    if not (out / "model.safetensors").exists():
+        raise RuntimeError(f"{out}: no epoch completed")
+    export_onnx(out)
+    return TrainResult(out, len(history["train_mse"]), history["best_epoch"], history["train_mse"], history["val_mse"], stopped_early, rate)
+
+
+@torch.no_grad()
+def evaluate_mse(model: torch.nn.Module, ds: DrivingDataset, batch: int = 128) -> float:
+    model.eval()
+    loader = make_loader(ds, batch_size=batch, shuffle=False, workers=0)
+    total, n = 0.0, 0
+    for x, y in loader:
+        pred = model(x.contiguous(memory_format=torch.channels_last))
+        total += torch.nn.functional.mse_loss(pred, y, reduction="sum").item() / y.shape[1]
+        n += len(x)
+    return total / max(n, 1)
+
+
+def _write_model_json(out: Path, cfg: TrainConfig, log: DrivingLog, fingerprint: str, n_params: int, history: dict, epochs: int,
+                      data: list) -> None:
+    meta = {
+        "format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION,
+        "architecture": {"name": "PilotNet", "outputs": 2 if cfg.throttle else 1, "parameters": n_params, "input": [3, 66, 200],
+                         "input_dtype": "uint8", "normalisation": "x / 127.5 - 1 (inside the model)"},
+        "label": cfg.label, "outputs": ["steering" if cfg.label == "steering" else "curvature_inv_m"] + (["throttle"] if cfg.throttle else []),
+        "preprocess": cfg.preprocess.to_dict(), "camera": camera_of(log),
+        "steering_correction": cfg.augment.side_correction, "augment": asdict(cfg.augment),
+        "data": {"logs": [str(Path(p)) for p in data], "rows": len(log), "fingerprint": fingerprint},
+        "epochs": epochs, "best_epoch": history["best_epoch"],
+        "metrics": {"train_mse": history["train_mse"], "val_mse": history["val_mse"], "best_val_mse": history["best_val"]},
+        "train_config": json.loads(json.dumps(asdict(cfg))),
+    }
+    atomic_write_text(out / "model.json", json.dumps(meta, indent=2))
+
+
+def plot_loss(history: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = np.arange(1, len(history["train_mse"]) + 1)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.plot(epochs, history["train_mse"], "o-", label="training (augmented)")
+    ax.plot(epochs, history["val_mse"], "s-", label="validation (center camera)")
+    if history["best_epoch"]:
+        ax.axvline(history["best_epoch"], color="gray", ls=":", label=f"best epoch {history['best_epoch']}")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE")
+    ax.set_yscale("log")
+    ax.set_title("The loss function during training")
+    ax.legend()
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def load_model(model_dir: str | os.PathLike[str]) -> tuple[PilotNet, dict]:
+    """A trained model and its model.json; weights from safetensors (no code is executed)."""
+    d = Path(model_dir)
+    meta_path, weights = d / "model.json", d / "model.safetensors"
+    for p in (meta_path, weights):
+        if not p.exists():
+            raise FileNotFoundError(f"{d} is not a drivelab model folder: {p.name} is missing")
+    meta = json.loads(meta_path.read_text())
+    if meta.get("format") != MODEL_FORMAT:
+        raise ValueError(f"{meta_path}: not a drivelab PilotNet model (format {meta.get('format')!r})")
+    model = PilotNet(outputs=int(meta["architecture"]["outputs"]))
+    model.load_state_dict(load_file(str(weights)))
+    return model.eval(), meta
+
+
+def export_onnx(model_dir: str | os.PathLike[str]) -> Path:
+    """model.onnx beside the weights: input 'image' uint8 (N, 3, 66, 200), output 'output'."""
+    import warnings
+
+    d = Path(model_dir)
+    model, _ = load_model(d)
+    x = torch.zeros(1, 3, 66, 200, dtype=torch.uint8)
+    tmp = d / ".model.onnx.tmp"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model, (x,), str(tmp), input_names=["image"], output_names=["output"],
+                          dynamic_axes={"image": {0: "batch"}, "output": {0: "batch"}}, dynamo=False)
+    os.replace(tmp, d / "model.onnx")
+    return d / "model.onnx"
