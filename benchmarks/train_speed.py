@@ -1,11 +1,13 @@
 """PilotNet training throughput through the real pipeline, beside bare model compute.
 
-In one run: (a) samples/s of PilotNet training steps on synthetic tensors already in memory
-(batch 64, Adam, channels_last) — the bare compute; (b) samples/s of ``drivelab train`` on a
-recorded log (JPEG decoding, augmentation and preprocessing in the loader's worker processes),
-from its last epoch, so that worker start-up is not counted. Target: (b) >= 80 % of (a).
+In one run, interleaved rounds (so a noisy machine slows both alike) of
+(a) bare compute: training steps on a synthetic batch already in memory (batch 64, Adam,
+    channels_last), and
+(b) the pipeline: the same steps fed by ``drivelab train``'s data loader over a recorded log
+    (JPEG decoding, augmentation, preprocessing in worker processes; workers already started).
+Target: (b) >= 80 % of (a).
 
-    python benchmarks/train_speed.py [--seconds 60] [--json out.json]
+    python benchmarks/train_speed.py [--seconds 40] [--rounds 5] [--json out.json]
 """
 
 from __future__ import annotations
@@ -14,38 +16,71 @@ import argparse
 import json
 import statistics
 import tempfile
+import time
 
 import torch
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0, help="length of the recorded log (30 rows per second)")
+    ap.add_argument("--seconds", type=float, default=40.0, help="length of the recorded log (30 rows per second)")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--batches", type=int, default=15, help="training steps per round")
+    ap.add_argument("--workers", type=int, default=None, help="loader workers (default: as drivelab train)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    import sys
-    from pathlib import Path
+    import os
 
-    sys.path.insert(0, str(Path(__file__).parent))
-    from data_speed import train_rate
-
-    from drivelab.cloning.train import TrainConfig, train
+    from drivelab.cloning.model import PilotNet
+    from drivelab.data.augment import AugmentConfig
+    from drivelab.data.dataset import DrivingDataset, make_loader
+    from drivelab.data.reader import read_logs
     from drivelab.data.record import record
 
+    workers = args.workers if args.workers is not None else min(2, max(1, (os.cpu_count() or 2) - 1))
+    model = PilotNet().to(memory_format=torch.channels_last).train()
+    opt = torch.optim.Adam(model.parameters(), 1e-4)
+
+    def step(x: torch.Tensor, y: torch.Tensor) -> None:
+        opt.zero_grad(set_to_none=True)
+        torch.nn.functional.mse_loss(model(x.contiguous(memory_format=torch.channels_last)), y).backward()
+        opt.step()
+
+    xs = torch.randint(0, 256, (64, 3, 66, 200), dtype=torch.uint8).to(memory_format=torch.channels_last)
+    ys = torch.randn(64, 1)
+    bare, pipe = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        record(f"{tmp}/data", [3], laps=None, seconds=args.seconds, noise_std=0.1, progress=False)
-        bare_before = train_rate(steps=15)
-        res = train([f"{tmp}/data"], f"{tmp}/model", TrainConfig(epochs=2, val=0.0), progress=False, log_fn=lambda m: None)
-        bare_after = train_rate(steps=15)
-    bare = statistics.mean([bare_before, bare_after])
-    print(f"\n{'what':55s} {'samples/s':>10s}")
-    print(f"{'bare compute: synthetic tensors (before / after)':55s} {bare_before:5.0f} / {bare_after:.0f}")
-    print(f"{'drivelab train: real log, augmented, loader workers':55s} {res.samples_per_s:10.0f}")
-    ratio = res.samples_per_s / bare
-    print(f"pipeline / bare compute: {100 * ratio:.0f} % (target >= 80 %: {'met' if ratio >= 0.8 else 'NOT met'}); torch threads {torch.get_num_threads()}")
+        record(tmp, [3], laps=None, seconds=args.seconds, noise_std=0.1, progress=False)
+        loader = make_loader(DrivingDataset(read_logs([tmp]), augment=AugmentConfig()), batch_size=64, workers=workers)
+        batches = iter(loader)
+        for _ in range(3):
+            step(*next(batches))
+        for r in range(args.rounds):
+            t = time.perf_counter()
+            for _ in range(args.batches):
+                step(xs, ys)
+            bare.append(64 * args.batches / (time.perf_counter() - t))
+            t = time.perf_counter()
+            n = 0
+            while n < args.batches:
+                try:
+                    x, y = next(batches)
+                except StopIteration:
+                    loader.sampler.set_epoch(r + 1)
+                    batches = iter(loader)
+                    continue
+                step(x, y)
+                n += 1
+            pipe.append(64 * args.batches / (time.perf_counter() - t))
+    b, p = statistics.median(bare), statistics.median(pipe)
+    print(f"\n{'what (median of rounds)':58s} {'samples/s':>10s}")
+    print(f"{'bare compute: synthetic batch in memory':58s} {b:10.0f}")
+    print(f"{'pipeline: recorded log, augmented, %d loader worker(s)' % workers:58s} {p:10.0f}")
+    print(f"pipeline / bare compute: {100 * p / b:.0f} % (target >= 80 %: {'met' if p >= 0.8 * b else 'NOT met'}); "
+          f"torch threads {torch.get_num_threads()}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"bare_samples_per_s": [bare_before, bare_after], "pipeline_samples_per_s": res.samples_per_s, "ratio": ratio}, f, indent=2)
+            json.dump({"bare_samples_per_s": bare, "pipeline_samples_per_s": pipe, "ratio": p / b, "workers": workers}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -67,7 +67,8 @@ class DrivingDataset(Dataset):
         epoch, i = divmod(int(k), len(self))
         img, label, throttle = self.sample(i, self.epoch + epoch)
         target = [label, throttle] if self.spec.throttle else [label]
-        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))), torch.tensor(target, dtype=torch.float32)
+        # (3, 66, 200) as a view of the HWC image: channels-last memory, which the convolutions prefer
+        return torch.from_numpy(img).permute(2, 0, 1), torch.tensor(target, dtype=torch.float32)
 
 
 class EpochSampler(Sampler[int]):
@@ -99,14 +100,24 @@ def make_loader(dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = T
         ctx = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     return DataLoader(dataset, batch_size=batch_size, sampler=EpochSampler(len(dataset), seed, shuffle), num_workers=workers, drop_last=drop_last,
                       persistent_workers=workers > 0, prefetch_factor=4 if workers > 0 else None, pin_memory=False,
-                      worker_init_fn=_worker_init if workers > 0 else None, multiprocessing_context=ctx)
+                      worker_init_fn=_worker_init if workers > 0 else None, multiprocessing_context=ctx, collate_fn=collate_channels_last)
+
+
+def collate_channels_last(batch: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stack (3, H, W) channels-last views into an (N, 3, H, W) batch in channels-last memory, without a copy back."""
+    x = torch.stack([b[0].permute(1, 2, 0) for b in batch]).permute(0, 3, 1, 2)
+    return x, torch.stack([b[1] for b in batch])
 
 
 def _worker_init(_: int) -> None:
+    import os
+
     import cv2
 
     cv2.setNumThreads(1)  # one decode thread per worker: the workers already run in parallel
     torch.set_num_threads(1)
+    if hasattr(os, "nice"):
+        os.nice(5)  # training threads first; the workers fill the gaps (the queue is prefetched)
 
 
 def split_by_row(n: int, val_fraction: float, seed: int = 0, block: int = 300) -> tuple[np.ndarray, np.ndarray]:
