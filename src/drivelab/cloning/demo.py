@@ -32,8 +32,8 @@ class DemoConfig:
 
     @classmethod
     def quick(cls, seed: int = 0) -> DemoConfig:
-        return cls(train_tracks=(0, 1), seconds_per_track=25.0, epochs=2, patience=2, eval_tracks=(10000, 10001),
-                   eval_max_seconds=30.0, video_seconds=15.0, seed=seed)
+        return cls(train_tracks=(0, 1, 2, 3), seconds_per_track=40.0, epochs=4, patience=2, eval_tracks=(10000, 10001),
+                   eval_max_seconds=60.0, video_seconds=20.0, seed=seed)
 
     @classmethod
     def tiny(cls) -> DemoConfig:
