@@ -13,7 +13,7 @@ import torch
 
 from drivelab.cloning.model import PilotNet, parameter_count
 from drivelab.cloning.pilot import IncompatibleModelError, ModelPilot, SteeringModel
-from drivelab.cloning.train import TrainConfig, export_onnx, load_model, train
+from drivelab.cloning.train import TrainConfig, load_model, train
 from drivelab.data.preprocess import PreprocessConfig
 from drivelab.data.record import record
 from drivelab.sim.simulator import SimConfig

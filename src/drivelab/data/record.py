@@ -95,7 +95,6 @@ class Recorder:
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._writer, name="drivelab-recorder", daemon=True)
         self._thread.start()
-        self._sim: Simulator | None = None
 
     @staticmethod
     def _ensure_newline(path: Path) -> None:
@@ -114,7 +113,6 @@ class Recorder:
 
     def start_track(self, sim: Simulator, settings: dict) -> None:
         """Called once per recorded drive: writes ``drivelab.json`` (atomically) with the rig and the track."""
-        self._sim = sim
         self._next_t = 0.0
         if self._last_when is not None:  # the next drive's clock starts after the previous one's last frame
             self._clock = max(self._clock, self._last_when + timedelta(seconds=2))

@@ -103,7 +103,6 @@ class Simulator:
         self.vehicle.reset(x, y, yaw + heading_offset_rad, speed_mps)
         self.time_s = 0.0
         self._hint = None
-        self._wheel_hint = None
         self._s_prev = None
         self._progress = 0.0
         self.ground_truth = self._measure()
