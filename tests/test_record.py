@@ -116,3 +116,4 @@ def test_kill_9_leaves_a_valid_log_that_can_be_appended(tmp_path):
     record(out, [6], laps=None, seconds=1.0, progress=False, sim_config=SimConfig(world=WorldConfig(scenery=False)))
     log2 = read_log(out, strict=True)
     assert len(log2) == n + 30
+    assert not [p for p in (out / "IMG").iterdir() if p.name.endswith(".tmp")]  # no half-written leftovers

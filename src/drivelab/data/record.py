@@ -107,6 +107,9 @@ class Recorder:
                 f.truncate(data.rfind(b"\n") + 1)
 
     def _latest_stamp(self) -> datetime | None:
+        for name in os.listdir(self.out / IMG_DIR):  # half-written images of a killed recording: no row names them
+            if name.startswith(".") and name.endswith(".tmp"):
+                os.unlink(self.out / IMG_DIR / name)
         stamps = [stamp_of(n) for n in os.listdir(self.out / IMG_DIR)]
         stamps = [s for s in stamps if s is not None]
         return max(stamps) if stamps else None
