@@ -143,3 +143,10 @@ def test_kill_9_during_training_resumes_from_last_epoch(data, tmp_path):
     assert res.epochs_done == done + 1
     assert res.train_mse[:done] == history
     assert len(list((out / "checkpoint").glob("last-*.safetensors"))) == 1
+
+
+def test_training_refuses_a_log_without_usable_rows(tmp_path):
+    (tmp_path / "driving_log.csv").write_text("IMG/a.jpg,IMG/b.jpg,IMG/c.jpg,0.1,0.5,0,10\n")
+    with pytest.warns(UserWarning, match="1 of 1 rows"):
+        with pytest.raises(ValueError, match="0 usable rows"):
+            train([tmp_path], tmp_path / "m", TrainConfig(epochs=1, workers=0), progress=False, log_fn=lambda m: None)

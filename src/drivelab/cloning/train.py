@@ -136,8 +136,12 @@ def train(data: list[str | os.PathLike[str]], model_dir: str | os.PathLike[str],
         from drivelab.data.analysis import balance_zero_steering
 
         log = balance_zero_steering(log, cfg.balance, seed=cfg.seed)
+    if len(log) < 2:
+        raise ValueError(f"{', '.join(str(p) for p in data)}: {len(log)} usable rows (rows with readable images); nothing to train on")
     fingerprint = log.fingerprint()
     tr_idx, va_idx = split_by_row(len(log), cfg.val, seed=cfg.seed)
+    if len(tr_idx) == 0:
+        raise ValueError(f"no training rows left after a validation split of {cfg.val}; record more data or lower --val")
     spec = SampleSpec(preprocess=cfg.preprocess, label=cfg.label, throttle=cfg.throttle)
     train_ds = DrivingDataset(log.subset(tr_idx), spec, augment=cfg.augment, seed=cfg.seed)
     val_ds = DrivingDataset(log.subset(va_idx), spec, augment=None) if len(va_idx) else None
