@@ -58,13 +58,16 @@ def test_stats_balance_and_plots(rec, tmp_path):
     st = stats(log)
     assert st.rows == 120 and st.effective_fps == pytest.approx(30.0, rel=0.02)
     assert st.duration_s == pytest.approx(4.0, abs=0.1)
+    near_zero = np.abs(log.steering) < 0.05
+    assert near_zero.sum() > 10  # the recording has straight driving to thin out
     bal = balance_zero_steering(log, keep_fraction=0.1, threshold=0.05)
     assert len(bal) < len(log)
-    assert (np.abs(bal.steering) < 0.05).mean() < (np.abs(log.steering) < 0.05).mean() or (np.abs(log.steering) < 0.05).sum() == 0
+    assert (np.abs(bal.steering) < 0.05).mean() < near_zero.mean()
+    assert (np.abs(bal.steering) >= 0.05).sum() == (~near_zero).sum()  # turning rows are all kept
     st, files = analyze([rec], tmp_path / "report", balance=0.25)
     for f in files:
         assert f.exists() and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert NEAR_ZERO > 0
+    assert st.near_zero_share == pytest.approx((np.abs(log.steering) < NEAR_ZERO).mean())
 
 
 def test_record_and_analyze_commands(tmp_path, capsys):
