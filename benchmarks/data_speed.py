@@ -71,7 +71,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
-            from drivelab.data.record import record
+            from drivelab.driving.record import record
 
             record(tmp, [3], laps=None, seconds=20.0, noise_std=0.1, progress=False)
             data = tmp
@@ -83,12 +83,14 @@ def main() -> None:
             trains.append(train_rate(steps=12))
     load, train = statistics.median(loads), statistics.median(trains)
     print(f"\n{'what':52s} {'samples/s (median)':>19s}")
-    print(f"{'data loader, all augmentations, %d workers' % args.workers:52s} {load:19.0f}")
+    print(f"{f'data loader, all augmentations, {args.workers} workers':52s} {load:19.0f}")
     print(f"{'PilotNet training steps (batch 64, channels_last)':52s} {train:19.0f}")
     print(f"ratio loader / training: {load / train:.2f}x (target >= 2x: {'met' if load >= 2 * train else 'NOT met'})")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"loader_samples_per_s": loads, "train_samples_per_s": trains, "ratio": load / train, "workers": args.workers}, f, indent=2)
+            json.dump(
+                {"loader_samples_per_s": loads, "train_samples_per_s": trains, "ratio": load / train, "workers": args.workers}, f, indent=2
+            )
 
 
 if __name__ == "__main__":

@@ -39,8 +39,8 @@ def main() -> None:
 
     from drivelab.cloning.pilot import ModelPilot, SteeringModel
     from drivelab.cloning.train import TrainConfig, train
-    from drivelab.data.record import record
     from drivelab.driving import drive
+    from drivelab.driving.record import record
     from drivelab.sim.simulator import Simulator
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -23,12 +23,12 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from drivelab.data.record import record
+    from drivelab.driving.record import record
     from drivelab.sim.simulator import Simulator
 
     sim = Simulator(3)  # also warms the world cache the recordings use
     factors, render_ms, encode_ms = [], [], []
-    for r in range(args.rounds):
+    for _r in range(args.rounds):
         t = time.perf_counter()
         for _ in range(100):
             frames = sim.render(["center", "left", "right"])
@@ -42,8 +42,10 @@ def main() -> None:
             factors.append(record(tmp, [3], laps=None, seconds=args.seconds, progress=False)["realtime_factor"])
     f = statistics.median(factors)
     print(f"\nrender 3 cameras: {statistics.median(render_ms):.2f} ms/frame; encode 3 JPEGs: {statistics.median(encode_ms):.2f} ms/frame")
-    print(f"drivelab record, 3 cameras at 30 fps: {f:.1f}x real time (rounds: {', '.join(f'{x:.1f}' for x in factors)}); "
-          f"target >= 10x: {'met' if f >= 10 else 'NOT met'}")
+    print(
+        f"drivelab record, 3 cameras at 30 fps: {f:.1f}x real time (rounds: {', '.join(f'{x:.1f}' for x in factors)}); "
+        f"target >= 10x: {'met' if f >= 10 else 'NOT met'}"
+    )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"realtime_factor": factors, "render3_ms": render_ms, "encode3_ms": encode_ms}, fh, indent=2)

@@ -27,12 +27,13 @@ def drivelab_stepper(**env_kwargs: object) -> Callable[[int], float]:
 
     env = drivelab.make(track=3, **env_kwargs)
     env.reset(seed=0)
-    expert = ExpertDriver(env.unwrapped.sim)
+    sim = env.unwrapped.sim
+    expert = ExpertDriver(sim.track, dt_s=sim.config.dt_s)
 
     def run(steps: int) -> float:
         t = time.perf_counter()
         for _ in range(steps):
-            e, _ = expert.act()  # the expert keeps the car on the road, so the frames show the track
+            e, _ = expert.act(sim.ground_truth)  # the expert keeps the car on the road, so the frames show the track
             _, _, term, trunc, _ = env.step(np.array([e.throttle, e.steering, e.brake], np.float32))
             if term or trunc:
                 env.reset()
@@ -101,8 +102,18 @@ def main() -> None:
         print(f"target {k} (median): {'met' if ok else 'NOT met'}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"median_steps_per_s": med, "best_steps_per_s": best, "rounds": rates, "targets": targets,
-                       "cpu": platform.processor() or platform.machine(), "cores_used": 1}, f, indent=2)
+            json.dump(
+                {
+                    "median_steps_per_s": med,
+                    "best_steps_per_s": best,
+                    "rounds": rates,
+                    "targets": targets,
+                    "cpu": platform.processor() or platform.machine(),
+                    "cores_used": 1,
+                },
+                f,
+                indent=2,
+            )
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ def main() -> None:
     from drivelab.data.augment import AugmentConfig
     from drivelab.data.dataset import DrivingDataset, make_loader
     from drivelab.data.reader import read_logs
-    from drivelab.data.record import record
+    from drivelab.driving.record import record
 
     workers = args.workers if args.workers is not None else min(2, max(1, (os.cpu_count() or 2) - 1))
     model = PilotNet().to(memory_format=torch.channels_last).train()
@@ -75,9 +75,11 @@ def main() -> None:
     b, p = statistics.median(bare), statistics.median(pipe)
     print(f"\n{'what (median of rounds)':58s} {'samples/s':>10s}")
     print(f"{'bare compute: synthetic batch in memory':58s} {b:10.0f}")
-    print(f"{'pipeline: recorded log, augmented, %d loader worker(s)' % workers:58s} {p:10.0f}")
-    print(f"pipeline / bare compute: {100 * p / b:.0f} % (target >= 80 %: {'met' if p >= 0.8 * b else 'NOT met'}); "
-          f"torch threads {torch.get_num_threads()}")
+    print(f"{f'pipeline: recorded log, augmented, {workers} loader worker(s)':58s} {p:10.0f}")
+    print(
+        f"pipeline / bare compute: {100 * p / b:.0f} % (target >= 80 %: {'met' if p >= 0.8 * b else 'NOT met'}); "
+        f"torch threads {torch.get_num_threads()}"
+    )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"bare_samples_per_s": bare, "pipeline_samples_per_s": pipe, "ratio": p / b, "workers": workers}, f, indent=2)

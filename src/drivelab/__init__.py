@@ -8,16 +8,20 @@ from __future__ import annotations
 
 from typing import Any
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 ENV_ID = "drivelab/Drive-v0"
+LANE_FOLLOW_ID = "drivelab/LaneFollow-v0"
+#: every registered id: (id, entry point, max_episode_steps)
+ENV_IDS = ((ENV_ID, "drivelab.envs.drive:DriveEnv", 6000), (LANE_FOLLOW_ID, "drivelab.envs.lane_follow:LaneFollowEnv", None))
 
 
 def _register() -> None:
     import gymnasium
 
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="drivelab.envs.drive:DriveEnv", max_episode_steps=6000)
+    for env_id, entry_point, max_steps in ENV_IDS:  # LaneFollow-v0 truncates itself (time_limit_s, in simulated seconds)
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
 
 
 def make(env_id: str = ENV_ID, **kwargs: Any) -> Any:

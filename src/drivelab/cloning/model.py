@@ -20,18 +20,26 @@ class PilotNet(nn.Module):
             raise ValueError(f"outputs must be 1 (steering) or 2 (steering, throttle), got {outputs}")
         self.outputs = outputs
         self.features = nn.Sequential(
-            nn.Conv2d(3, 24, 5, stride=2), nn.ELU(),
-            nn.Conv2d(24, 36, 5, stride=2), nn.ELU(),
-            nn.Conv2d(36, 48, 5, stride=2), nn.ELU(),
-            nn.Conv2d(48, 64, 3), nn.ELU(),
-            nn.Conv2d(64, 64, 3), nn.ELU(),
+            nn.Conv2d(3, 24, 5, stride=2),
+            nn.ELU(),
+            nn.Conv2d(24, 36, 5, stride=2),
+            nn.ELU(),
+            nn.Conv2d(36, 48, 5, stride=2),
+            nn.ELU(),
+            nn.Conv2d(48, 64, 3),
+            nn.ELU(),
+            nn.Conv2d(64, 64, 3),
+            nn.ELU(),
             nn.Dropout(dropout),
         )
         self.head = nn.Sequential(
             nn.Flatten(),
-            nn.Linear(64 * 1 * 18, 100), nn.ELU(),
-            nn.Linear(100, 50), nn.ELU(),
-            nn.Linear(50, 10), nn.ELU(),
+            nn.Linear(64 * 1 * 18, 100),
+            nn.ELU(),
+            nn.Linear(100, 50),
+            nn.ELU(),
+            nn.Linear(50, 10),
+            nn.ELU(),
             nn.Linear(10, outputs),
         )
 

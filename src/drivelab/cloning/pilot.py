@@ -8,35 +8,21 @@ Ki 0.002 per frame, set speed 9 mph by default; a negative command brakes.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
-from drivelab.data.augment import SteeringGeometry
+from drivelab.cloning.card import is_model_folder
 from drivelab.data.preprocess import PreprocessConfig, preprocess
-from drivelab.sim.expert import Controls
-from drivelab.sim.simulator import GroundTruth, Simulator
-from drivelab.sim.vehicle import MPH_TO_MPS
+from drivelab.driving.pilots import PilotKind, PilotOptions
+from drivelab.driving.speed import PIController, split_throttle
+from drivelab.errors import IncompatibleModelError, MissingFileError
+from drivelab.sim.camera import CameraConfig
+from drivelab.sim.vehicle import SteeringGeometry
+from drivelab.types import MPH_TO_MPS, Controls, Observation
 
-
-class IncompatibleModelError(ValueError):
-    pass
-
-
-@dataclass
-class SpeedController:
-    set_mph: float = 9.0
-    kp: float = 0.1
-    ki: float = 0.002
-    integral: float = 0.0
-
-    def __call__(self, speed_mph: float) -> tuple[float, float]:
-        """(throttle, brake) for the measured speed."""
-        err = self.set_mph - speed_mph
-        self.integral += err
-        u = self.kp * err + self.ki * self.integral
-        return (min(u, 1.0), 0.0) if u >= 0 else (0.0, min(-u, 1.0))
+__all__ = ["PILOT_KIND", "IncompatibleModelError", "ModelPilot", "SteeringModel", "load_model_pilot"]
 
 
 class SteeringModel:
@@ -46,7 +32,7 @@ class SteeringModel:
         from drivelab.cloning.train import load_model
 
         self.dir = Path(model_dir)
-        self.torch_model, self.meta = load_model(self.dir)  # validates the folder, reads weights without pickle
+        self.torch_model, self.card = load_model(self.dir)  # validates the folder, reads weights without pickle
         self.backend = "torch"
         onnx_path = self.dir / "model.onnx"
         if backend in ("auto", "onnx") and onnx_path.exists():
@@ -55,10 +41,19 @@ class SteeringModel:
             opts = ort.SessionOptions()
             opts.intra_op_num_threads = threads
             opts.inter_op_num_threads = 1
-            self.session = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
+            try:
+                self.session = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
+            except Exception as e:  # onnxruntime raises its own types for a damaged file
+                from drivelab.errors import FileFormatError
+
+                raise FileFormatError(
+                    onnx_path,
+                    f"not a readable ONNX model ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
+                    "delete it to drive with the safetensors weights, or re-export",
+                ) from None
             self.backend = "onnx"
         elif backend == "onnx":
-            raise FileNotFoundError(f"{onnx_path} is missing (backend 'onnx' asked for)")
+            raise MissingFileError(onnx_path, "missing (backend 'onnx' asked for); drive with --backend torch or re-export")
         else:
             import torch
 
@@ -75,56 +70,83 @@ class SteeringModel:
 
 
 class ModelPilot:
-    """A pilot for the drive loop. ``expected_preprocess``: the preprocessing this driver applies;
-    a model trained with other preprocessing (or for another camera) is refused."""
+    """A cloned network as a pilot: steering from the center camera, speed from drive.py's PI controller.
 
-    def __init__(self, model: SteeringModel, speed_mph: float = 9.0, expected_preprocess: PreprocessConfig | None = None,
-                 use_model_throttle: bool = False) -> None:
-        self.model, self.meta = model, model.meta
-        self.name = f"model {model.dir.name}"
-        self.preprocess = PreprocessConfig.from_dict(self.meta["preprocess"])
+    ``expected_preprocess``: the preprocessing this driver applies; a model trained with other
+    preprocessing is refused. A model trained on another center camera is refused at the first
+    frame of another size, and by :meth:`check_camera` for a known rig.
+    """
+
+    cameras = ("center",)
+
+    def __init__(
+        self,
+        model: SteeringModel,
+        speed_mph: float = 9.0,
+        expected_preprocess: PreprocessConfig | None = None,
+        use_model_throttle: bool = False,
+    ) -> None:
+        self.model, self.card = model, model.card
+        self.name = model.dir.name
+        self.preprocess = self.card.preprocess
         if expected_preprocess is not None and expected_preprocess != self.preprocess:
-            raise IncompatibleModelError(f"{model.dir}: the model was trained with preprocessing {self.preprocess} but this driver "
-                                         f"uses {expected_preprocess}; retrain or drive with the model's preprocessing")
+            raise IncompatibleModelError(
+                f"{model.dir}: the model was trained with preprocessing {self.preprocess} but this driver "
+                f"uses {expected_preprocess}; retrain or drive with the model's preprocessing"
+            )
         self.speed_mph = speed_mph
-        self.use_model_throttle = use_model_throttle and self.meta["architecture"]["outputs"] == 2
+        self.use_model_throttle = use_model_throttle and self.card.outputs == 2
         self.geometry = SteeringGeometry()
-        self.last_label: Controls | None = None
         self.last_prediction = 0.0
+        self.speed = PIController(speed_mph)
 
     @classmethod
     def load(cls, model_dir: str | os.PathLike[str], speed_mph: float = 9.0, backend: str = "auto", **kw) -> ModelPilot:  # noqa: ANN003
         return cls(SteeringModel(model_dir, backend), speed_mph, **kw)
 
-    def check_camera(self, sim: Simulator) -> None:
-        cam = self.meta.get("camera")
-        if not cam:
+    def check_rig(self, rig: Mapping[str, CameraConfig]) -> None:
+        """Refuse to drive from a center camera other than the one the model was trained on (the drive loop calls this)."""
+        cam = self.card.camera
+        camera = rig.get("center")
+        if not cam or camera is None:
             return
-        mine = sim.cameras["center"].config
         for k in ("width_px", "height_px", "vfov_deg", "height_m", "pitch_deg"):
-            if abs(float(cam[k]) - float(getattr(mine, k))) > 1e-6:
-                raise IncompatibleModelError(f"{self.model.dir}: trained on a center camera with {k}={cam[k]}, "
-                                             f"but this simulator's has {getattr(mine, k)}")
+            if abs(float(cam[k]) - float(getattr(camera, k))) > 1e-6:
+                raise IncompatibleModelError(
+                    f"{self.model.dir}: trained on a center camera with {k}={cam[k]}, but this one has {getattr(camera, k)}"
+                )
 
-    def reset(self, sim: Simulator) -> None:
-        self.check_camera(sim)
-        self.speed = SpeedController(self.speed_mph)
-        from drivelab.sim.expert import ExpertDriver
-
-        self._expert = ExpertDriver(sim)  # only to show the expert's command beside the model's
+    def reset(self) -> None:
+        self.speed = PIController(self.speed_mph)
 
     def steering_from_output(self, out: np.ndarray) -> float:
         value = float(out[0])
-        steering = self.geometry.steering(value) if self.meta["label"] == "curvature" else value
+        steering = self.geometry.steering(value) if self.card.label == "curvature" else value
         return max(-1.0, min(1.0, steering))
 
-    def act(self, sim: Simulator, gt: GroundTruth) -> Controls:
-        frame = sim.render_camera("center")
+    def act(self, observation: Observation) -> Controls:
+        frame = observation.frame("center")
+        cam = self.card.camera
+        if cam and frame.shape[:2] != (int(cam["height_px"]), int(cam["width_px"])):
+            raise IncompatibleModelError(
+                f"{self.model.dir}: trained on {cam['width_px']}x{cam['height_px']} center frames, got {frame.shape[1]}x{frame.shape[0]}"
+            )
         out = self.model(preprocess(frame, self.preprocess)[None])[0]
         steering = self.steering_from_output(out)
-        throttle, brake = self.speed(gt.speed_mps / MPH_TO_MPS)
+        throttle, brake = split_throttle(self.speed.throttle(observation.speed_mps / MPH_TO_MPS))
         if self.use_model_throttle:
             throttle, brake = float(np.clip(out[1], 0, 1)), 0.0
         self.last_prediction = steering
-        self.last_label = self._expert.label(gt)
         return Controls(throttle=throttle, steering=steering, brake=brake)
+
+
+def load_model_pilot(path: Path, options: PilotOptions) -> ModelPilot:
+    return ModelPilot.load(path, speed_mph=options.speed_mph, backend=options.backend)
+
+
+PILOT_KIND = PilotKind(
+    name="pilotnet",
+    description="a model folder from drivelab train (model.json + model.safetensors)",
+    recognizes=is_model_folder,
+    load=load_model_pilot,
+)

@@ -24,15 +24,15 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
+from drivelab._io import atomic_write_text
+from drivelab.cloning.card import CARD_NAME, MODEL_FORMAT, MODEL_FORMAT_VERSION, WEIGHTS_NAME, ModelCard
 from drivelab.cloning.model import PilotNet, parameter_count
 from drivelab.data.augment import AugmentConfig
 from drivelab.data.dataset import DrivingDataset, SampleSpec, make_loader, split_by_row
 from drivelab.data.preprocess import PreprocessConfig
 from drivelab.data.reader import DrivingLog, read_logs
-from drivelab.data.record import atomic_write_text
-
-MODEL_FORMAT = "drivelab-pilotnet"
-MODEL_FORMAT_VERSION = 1
+from drivelab.data.udacity import read_json_object
+from drivelab.errors import FileFormatError, MissingFileError
 
 
 @dataclass(frozen=True)
@@ -113,14 +113,21 @@ def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]
 
 
 def camera_of(log: DrivingLog) -> dict | None:
-    meta = next((m for m in log.meta if m), None)
-    if meta and "cameras" in meta and "center" in meta["cameras"]:
-        return meta["cameras"]["center"]["config"]
+    """The recording's center camera, as model.json keeps it."""
+    rec = log.recording
+    if rec is not None and "center" in rec.cameras:
+        return asdict(rec.cameras["center"])
     return None
 
 
-def train(data: list[str | os.PathLike[str]], model_dir: str | os.PathLike[str], config: TrainConfig | None = None, resume: bool = False,
-          progress: bool = True, log_fn=print) -> TrainResult:  # noqa: ANN001
+def train(
+    data: list[str | os.PathLike[str]],
+    model_dir: str | os.PathLike[str],
+    config: TrainConfig | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log_fn=print,
+) -> TrainResult:  # noqa: ANN001
     cfg = config or TrainConfig()
     out = Path(model_dir)
     ck_dir = out / "checkpoint"
@@ -153,15 +160,26 @@ def train(data: list[str | os.PathLike[str]], model_dir: str | os.PathLike[str],
     history: dict = {"train_mse": [], "val_mse": [], "best_val": None, "best_epoch": 0, "bad_epochs": 0}
     start_epoch = 0
     if resume and state_path.exists():
-        state = json.loads(state_path.read_text())
+        state = read_json_object(state_path, "training checkpoint state")
+        for key in ("epoch", "checkpoint", "history", "optimizer", "config", "data_fingerprint"):
+            if key not in state:
+                raise FileFormatError(state_path, f"field {key!r} is missing; delete {ck_dir} to start the run afresh")
         if state["config"] != cfg.resume_key():
-            raise ValueError(f"{out}: --resume with other training settings than the interrupted run "
-                             f"(saved: {state['config']}, now: {cfg.resume_key()})")
+            raise ValueError(
+                f"{out}: --resume with other training settings than the interrupted run (saved: {state['config']}, now: {cfg.resume_key()})"
+            )
         if state["data_fingerprint"] != fingerprint:
-            raise ValueError(f"{out}: --resume with other data than the interrupted run (fingerprint {state['data_fingerprint']} "
-                             f"vs {fingerprint})")
-        tensors = load_file(str(ck_dir / state["checkpoint"]))
-        model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+            raise ValueError(
+                f"{out}: --resume with other data than the interrupted run (fingerprint {state['data_fingerprint']} vs {fingerprint})"
+            )
+        try:
+            tensors = load_file(str(ck_dir / state["checkpoint"]))
+        except Exception as e:  # safetensors' own error type for a truncated file
+            raise FileFormatError(
+                ck_dir / state["checkpoint"],
+                f"not a readable checkpoint ({str(e).strip() or type(e).__name__}); delete {ck_dir} to start the run afresh",
+            ) from None
+        model.load_state_dict({k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")})
         _load_optimizer(opt, tensors, state["optimizer"])
         history, start_epoch = state["history"], state["epoch"]
         log_fn(f"resuming {out} after epoch {start_epoch}")
@@ -181,8 +199,14 @@ def train(data: list[str | os.PathLike[str]], model_dir: str | os.PathLike[str],
         model.train()
         total, seen = 0.0, 0
         t0 = time.perf_counter()
-        bar = tqdm(total=len(train_ds), unit="sample", desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False,
-                   mininterval=0.5 if sys.stderr.isatty() else 30.0)
+        bar = tqdm(
+            total=len(train_ds),
+            unit="sample",
+            desc=f"epoch {epoch + 1}/{cfg.epochs}",
+            disable=not progress,
+            leave=False,
+            mininterval=0.5 if sys.stderr.isatty() else 30.0,
+        )
         for x, y in loader:
             x = x.contiguous(memory_format=torch.channels_last)
             opt.zero_grad(set_to_none=True)
@@ -209,8 +233,19 @@ def train(data: list[str | os.PathLike[str]], model_dir: str | os.PathLike[str],
         ck_name = f"last-{epoch + 1:04d}.safetensors"
         opt_tensors, opt_meta = _optimizer_tensors(opt)
         _atomic_save({**{f"model.{k}": v for k, v in model.state_dict().items()}, **opt_tensors}, ck_dir / ck_name)
-        atomic_write_text(state_path, json.dumps({"epoch": epoch + 1, "checkpoint": ck_name, "history": history, "optimizer": opt_meta,
-                                                  "config": cfg.resume_key(), "data_fingerprint": fingerprint}))
+        atomic_write_text(
+            state_path,
+            json.dumps(
+                {
+                    "epoch": epoch + 1,
+                    "checkpoint": ck_name,
+                    "history": history,
+                    "optimizer": opt_meta,
+                    "config": cfg.resume_key(),
+                    "data_fingerprint": fingerprint,
+                }
+            ),
+        )
         for old in ck_dir.glob("last-*.safetensors"):
             if old.name != ck_name:
                 old.unlink()
@@ -237,17 +272,29 @@ def evaluate_mse(model: torch.nn.Module, ds: DrivingDataset, batch: int = 128) -
     return total / max(n, 1)
 
 
-def _write_model_json(out: Path, cfg: TrainConfig, log: DrivingLog, fingerprint: str, n_params: int, history: dict, epochs: int,
-                      data: list) -> None:
+def _write_model_json(
+    out: Path, cfg: TrainConfig, log: DrivingLog, fingerprint: str, n_params: int, history: dict, epochs: int, data: list
+) -> None:
     meta = {
-        "format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION,
-        "architecture": {"name": "PilotNet", "outputs": 2 if cfg.throttle else 1, "parameters": n_params, "input": [3, 66, 200],
-                         "input_dtype": "uint8", "normalisation": "x / 127.5 - 1 (inside the model)"},
-        "label": cfg.label, "outputs": ["steering" if cfg.label == "steering" else "curvature_inv_m"] + (["throttle"] if cfg.throttle else []),
-        "preprocess": cfg.preprocess.to_dict(), "camera": camera_of(log),
-        "steering_correction": cfg.augment.side_correction, "augment": asdict(cfg.augment),
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "architecture": {
+            "name": "PilotNet",
+            "outputs": 2 if cfg.throttle else 1,
+            "parameters": n_params,
+            "input": [3, 66, 200],
+            "input_dtype": "uint8",
+            "normalisation": "x / 127.5 - 1 (inside the model)",
+        },
+        "label": cfg.label,
+        "outputs": ["steering" if cfg.label == "steering" else "curvature_inv_m"] + (["throttle"] if cfg.throttle else []),
+        "preprocess": cfg.preprocess.to_dict(),
+        "camera": camera_of(log),
+        "steering_correction": cfg.augment.side_correction,
+        "augment": asdict(cfg.augment),
         "data": {"logs": [str(Path(p)) for p in data], "rows": len(log), "fingerprint": fingerprint},
-        "epochs": epochs, "best_epoch": history["best_epoch"],
+        "epochs": epochs,
+        "best_epoch": history["best_epoch"],
         "metrics": {"train_mse": history["train_mse"], "val_mse": history["val_mse"], "best_val_mse": history["best_val"]},
         "train_config": json.loads(json.dumps(asdict(cfg))),
     }
@@ -278,19 +325,33 @@ def plot_loss(history: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load_model(model_dir: str | os.PathLike[str]) -> tuple[PilotNet, dict]:
-    """A trained model and its model.json; weights from safetensors (no code is executed)."""
+def load_model(model_dir: str | os.PathLike[str]) -> tuple[PilotNet, ModelCard]:
+    """A trained model and its card; weights from safetensors (no code is executed). Errors name the file."""
     d = Path(model_dir)
-    meta_path, weights = d / "model.json", d / "model.safetensors"
-    for p in (meta_path, weights):
+    card_path, weights = d / CARD_NAME, d / WEIGHTS_NAME
+    if not d.is_dir():
+        raise MissingFileError(d, "no such model folder")
+    for p in (card_path, weights):
         if not p.exists():
-            raise FileNotFoundError(f"{d} is not a drivelab model folder: {p.name} is missing")
-    meta = json.loads(meta_path.read_text())
-    if meta.get("format") != MODEL_FORMAT:
-        raise ValueError(f"{meta_path}: not a drivelab PilotNet model (format {meta.get('format')!r})")
-    model = PilotNet(outputs=int(meta["architecture"]["outputs"]))
-    model.load_state_dict(load_file(str(weights)))
-    return model.eval(), meta
+            raise MissingFileError(p, f"missing: {d} is not a drivelab model folder (it needs {CARD_NAME} and {WEIGHTS_NAME})")
+    card = ModelCard.read(card_path)
+    model = PilotNet(outputs=card.outputs)
+    try:
+        tensors = load_file(str(weights))
+    except Exception as e:  # safetensors raises its own error type for truncated or foreign files
+        raise FileFormatError(
+            weights,
+            f"not a readable safetensors file ({str(e).strip() or type(e).__name__}); "
+            "the file is truncated or damaged: retrain, or copy it again",
+        ) from None
+    try:
+        model.load_state_dict(tensors)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise FileFormatError(
+            weights, f"weights do not fit a PilotNet with {card.outputs} output(s) as {CARD_NAME} says ({first})"
+        ) from None
+    return model.eval(), card
 
 
 def export_onnx(model_dir: str | os.PathLike[str]) -> Path:
@@ -303,7 +364,14 @@ def export_onnx(model_dir: str | os.PathLike[str]) -> Path:
     tmp = d / ".model.onnx.tmp"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.onnx.export(model, (x,), str(tmp), input_names=["image"], output_names=["output"],
-                          dynamic_axes={"image": {0: "batch"}, "output": {0: "batch"}}, dynamo=False)
+        torch.onnx.export(
+            model,
+            (x,),
+            str(tmp),
+            input_names=["image"],
+            output_names=["output"],
+            dynamic_axes={"image": {0: "batch"}, "output": {0: "batch"}},
+            dynamo=False,
+        )
     os.replace(tmp, d / "model.onnx")
     return d / "model.onnx"

@@ -10,7 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivelab.data.augment import Augmenter, AugmentConfig, rig_cameras
+from drivelab._draw import put_label
+from drivelab.data.augment import AugmentConfig, Augmenter, rig_cameras
 from drivelab.data.preprocess import PreprocessConfig, preprocess, read_rgb
 from drivelab.data.reader import DrivingLog
 
@@ -40,10 +41,17 @@ class LogStats:
     dropped_rows: int
 
     def table(self) -> str:
-        lines = [("rows", f"{self.rows}"), ("duration", f"{self.duration_s:.1f} s"), ("effective fps", f"{self.effective_fps:.1f}"),
-                 ("mean speed", f"{self.mean_speed_mph:.1f} mph"), ("max speed", f"{self.max_speed_mph:.1f} mph"),
-                 ("steering mean", f"{self.steering_mean:+.4f}"), ("steering std", f"{self.steering_std:.4f}"),
-                 (f"|steering| < {NEAR_ZERO}", f"{100 * self.near_zero_share:.1f} %"), ("rows dropped (images)", f"{self.dropped_rows}")]
+        lines = [
+            ("rows", f"{self.rows}"),
+            ("duration", f"{self.duration_s:.1f} s"),
+            ("effective fps", f"{self.effective_fps:.1f}"),
+            ("mean speed", f"{self.mean_speed_mph:.1f} mph"),
+            ("max speed", f"{self.max_speed_mph:.1f} mph"),
+            ("steering mean", f"{self.steering_mean:+.4f}"),
+            ("steering std", f"{self.steering_std:.4f}"),
+            (f"|steering| < {NEAR_ZERO}", f"{100 * self.near_zero_share:.1f} %"),
+            ("rows dropped (images)", f"{self.dropped_rows}"),
+        ]
         return "\n".join(f"  {k:24s} {v}" for k, v in lines)
 
 
@@ -59,9 +67,17 @@ def stats(log: DrivingLog) -> LogStats:
             intervals += len(kept)
     fps = intervals / duration if duration > 0 else float("nan")
     s = log.steering.astype(np.float64)
-    return LogStats(rows=len(log), duration_s=duration, effective_fps=fps, mean_speed_mph=float(log.speed_mph.mean()),
-                    max_speed_mph=float(log.speed_mph.max()), steering_mean=float(s.mean()), steering_std=float(s.std()),
-                    near_zero_share=float((np.abs(s) < NEAR_ZERO).mean()), dropped_rows=log.dropped)
+    return LogStats(
+        rows=len(log),
+        duration_s=duration,
+        effective_fps=fps,
+        mean_speed_mph=float(log.speed_mph.mean()),
+        max_speed_mph=float(log.speed_mph.max()),
+        steering_mean=float(s.mean()),
+        steering_std=float(s.std()),
+        near_zero_share=float((np.abs(s) < NEAR_ZERO).mean()),
+        dropped_rows=log.dropped,
+    )
 
 
 def _plt():  # noqa: ANN202 - matplotlib stays a lazy, headless import
@@ -113,12 +129,12 @@ def plot_time_series(log: DrivingLog, path: Path, fps: float | None) -> None:
     plt.close(fig)
 
 
-def sample_grid(log: DrivingLog, path: Path, n: int = 4, seed: int = 0, augment: AugmentConfig | None = None,
-                pre: PreprocessConfig | None = None) -> None:
+def sample_grid(
+    log: DrivingLog, path: Path, n: int = 4, seed: int = 0, augment: AugmentConfig | None = None, pre: PreprocessConfig | None = None
+) -> None:
     """Rows of (raw center frame, preprocessed, augmented + preprocessed) with their labels."""
     rng = np.random.default_rng(seed)
-    meta = next((m for m in log.meta if m), None)
-    aug = Augmenter(augment or AugmentConfig(), rig_cameras(meta))
+    aug = Augmenter(augment or AugmentConfig(), rig_cameras(log.recording))
     pre = pre or PreprocessConfig()
     picks = rng.choice(len(log), size=min(n, len(log)), replace=False)
     tiles = []
@@ -134,8 +150,11 @@ def sample_grid(log: DrivingLog, path: Path, n: int = 4, seed: int = 0, augment:
         h = raw.shape[0]
         scale = h / p.shape[0]
         size = (int(p.shape[1] * scale), h)
-        row = [_label(raw, f"raw {float(log.steering[i]):+.3f}"), _label(cv2.resize(p, size, interpolation=cv2.INTER_NEAREST), "preprocessed"),
-               _label(cv2.resize(pa, size, interpolation=cv2.INTER_NEAREST), f"augmented ({cam}) {s_aug:+.3f}")]
+        row = [
+            _label(raw, f"raw {float(log.steering[i]):+.3f}"),
+            _label(cv2.resize(p, size, interpolation=cv2.INTER_NEAREST), "preprocessed"),
+            _label(cv2.resize(pa, size, interpolation=cv2.INTER_NEAREST), f"augmented ({cam}) {s_aug:+.3f}"),
+        ]
         tiles.append(np.hstack(row))
     grid = np.vstack(tiles)
     cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
@@ -143,13 +162,13 @@ def sample_grid(log: DrivingLog, path: Path, n: int = 4, seed: int = 0, augment:
 
 def _label(img: np.ndarray, text: str) -> np.ndarray:
     out = img.copy()
-    cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    put_label(out, text, (6, 16))
     return out
 
 
-def analyze(paths: list[str | os.PathLike[str]], out_dir: str | os.PathLike[str], balance: float | None = None, strict: bool = False,
-            seed: int = 0) -> tuple[LogStats, list[Path]]:
+def analyze(
+    paths: list[str | os.PathLike[str]], out_dir: str | os.PathLike[str], balance: float | None = None, strict: bool = False, seed: int = 0
+) -> tuple[LogStats, list[Path]]:
     """Read logs, print-ready stats, and write the PNGs; returns (stats, written files)."""
     from drivelab.data.reader import read_logs
 
@@ -160,7 +179,7 @@ def analyze(paths: list[str | os.PathLike[str]], out_dir: str | os.PathLike[str]
     logs = {"recorded": log}
     if balance is not None:
         logs["balanced"] = balance_zero_steering(log, balance, seed=seed)
-    fps = next((m.get("fps") for m in log.meta if m), None)
+    fps = log.recording.fps if log.recording else None
     files = [out / "steering_histogram.png", out / "steering_speed.png", out / "samples.png"]
     plot_histogram(logs, files[0])
     plot_time_series(log, files[1], fps)

@@ -19,35 +19,30 @@ import numpy as np
 
 from drivelab import _validate as v
 from drivelab.data.preprocess import PreprocessConfig, crop_resize, output_from_frame, to_model_colors
-from drivelab.sim.camera import Camera, CameraConfig, udacity_rig
-from drivelab.sim.vehicle import MPH_TO_MPS, Vehicle, VehicleConfig
+from drivelab.data.udacity import RecordingMeta
+from drivelab.sim.camera import Camera, udacity_rig
+from drivelab.sim.vehicle import SteeringGeometry, VehicleConfig
+from drivelab.types import MPH_TO_MPS
 
 
-def recovery_curvature(offset_m: float, heading_rad: float, speed_mps: float, recovery_s: float = 2.0, min_distance_m: float = 5.0) -> float:
+def recovery_curvature(
+    offset_m: float, heading_rad: float, speed_mps: float, recovery_s: float = 2.0, min_distance_m: float = 5.0
+) -> float:
     """Curvature (1/m, left +) that starts the return from a lateral offset and heading error (left +)."""
     d = max(speed_mps * recovery_s, min_distance_m)
-    return -(6.0 * offset_m + 4.0 * d * math.tan(heading_rad)) / d ** 2
+    return -(6.0 * offset_m + 4.0 * d * math.tan(heading_rad)) / d**2
 
 
-class SteeringGeometry:
-    """Steering command <-> path curvature for the recording car (positive = right, as the logs)."""
-
-    def __init__(self, vehicle: VehicleConfig | None = None) -> None:
-        self._car = Vehicle(vehicle)
-
-    def curvature(self, steering: float) -> float:
-        return self._car.curvature_inv_m(steering)
-
-    def steering(self, curvature_right: float) -> float:
-        return max(-1.0, min(1.0, self._car.steering_for_curvature(curvature_right)))
-
-    def corrected(self, steering: float, offset_m: float, heading_rad: float, speed_mps: float, recovery_s: float = 2.0) -> float:
-        """The command for a car displaced by (offset, heading) from where ``steering`` was recorded."""
-        k_right = self.curvature(steering) - recovery_curvature(offset_m, heading_rad, speed_mps, recovery_s)
-        return self.steering(k_right)
+def corrected_steering(
+    geometry: SteeringGeometry, steering: float, offset_m: float, heading_rad: float, speed_mps: float, recovery_s: float = 2.0
+) -> float:
+    """The command for a car displaced by (offset, heading) from where ``steering`` was recorded."""
+    k_right = geometry.curvature(steering) - recovery_curvature(offset_m, heading_rad, speed_mps, recovery_s)
+    return geometry.steering(k_right)
 
 
 # --- flat-ground viewpoint transform ---------------------------------------------------------
+
 
 def viewpoint_homographies(camera: Camera, shift_m: float, yaw_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """Homographies mapping pixels of the camera on a car moved by (shift left +, yaw left +) to the
@@ -88,14 +83,15 @@ def valid_mask(camera: Camera, shift_m: float, yaw_rad: float) -> np.ndarray:
     return shift_viewpoint(ones, camera, shift_m, yaw_rad, border=cv2.BORDER_CONSTANT)[..., 0] == 255
 
 
-def rig_cameras(meta: dict | None, width: int = 320, height: int = 160) -> dict[str, Camera]:
+def rig_cameras(meta: RecordingMeta | None, width: int = 320, height: int = 160) -> dict[str, Camera]:
     """Cameras of a recording: from drivelab.json when present, else the Udacity rig at the image size."""
-    if meta and "cameras" in meta:
-        return {name: Camera(CameraConfig(**c["config"])) for name, c in meta["cameras"].items()}
+    if meta is not None and meta.cameras:
+        return {name: Camera(conf) for name, conf in meta.cameras.items()}
     return {c.name: Camera(c) for c in udacity_rig(width, height)}
 
 
 # --- photometric and geometric image augmentations --------------------------------------------
+
 
 def flip(img: np.ndarray, steering: float) -> tuple[np.ndarray, float]:
     return cv2.flip(img, 1), -steering
@@ -119,8 +115,9 @@ def shadow(img: np.ndarray, rng: np.random.Generator, low: float = 0.4, high: fl
     return out
 
 
-def translate(img: np.ndarray, steering: float, rng: np.random.Generator, range_x: float = 100, range_y: float = 10,
-              per_px: float = 0.002) -> tuple[np.ndarray, float]:
+def translate(
+    img: np.ndarray, steering: float, rng: np.random.Generator, range_x: float = 100, range_y: float = 10, per_px: float = 0.002
+) -> tuple[np.ndarray, float]:
     """The Udacity projects' random shift: x in [-range_x/2, range_x/2) px, steering + 0.002 per px."""
     tx = range_x * (rng.random() - 0.5)
     ty = range_y * (rng.random() - 0.5)
@@ -158,7 +155,9 @@ class AugmentConfig:
 class Augmenter:
     """Turns a recorded row into one augmented (image, steering) training sample."""
 
-    def __init__(self, config: AugmentConfig | None = None, cameras: dict[str, Camera] | None = None, vehicle: VehicleConfig | None = None) -> None:
+    def __init__(
+        self, config: AugmentConfig | None = None, cameras: dict[str, Camera] | None = None, vehicle: VehicleConfig | None = None
+    ) -> None:
         self.config = config or AugmentConfig()
         self.cameras = cameras or rig_cameras(None)
         self.geometry = SteeringGeometry(vehicle)
@@ -172,13 +171,18 @@ class Augmenter:
         cfg = self.config
         if camera == "center":
             return steering
-        offset = self.cameras[camera].config.left_m - self.cameras["center"].config.left_m if camera in self.cameras else (0.8 if camera == "left" else -0.8)
+        offset = (
+            self.cameras[camera].config.left_m - self.cameras["center"].config.left_m
+            if camera in self.cameras
+            else (0.8 if camera == "left" else -0.8)
+        )
         if cfg.side_correction == "geometric":
-            return self.geometry.corrected(steering, offset, 0.0, speed_mps, cfg.recovery_s)
+            return corrected_steering(self.geometry, steering, offset, 0.0, speed_mps, cfg.recovery_s)
         return max(-1.0, min(1.0, steering + math.copysign(float(cfg.side_correction), offset)))  # left camera: + (steer right)
 
-    def __call__(self, img: np.ndarray, camera: str, steering: float, speed_mph: float, rng: np.random.Generator,
-                 pre: PreprocessConfig | None = None) -> tuple[np.ndarray, float]:
+    def __call__(
+        self, img: np.ndarray, camera: str, steering: float, speed_mph: float, rng: np.random.Generator, pre: PreprocessConfig | None = None
+    ) -> tuple[np.ndarray, float]:
         """A full RGB frame of ``camera`` -> (augmented model input in ``pre``'s size and colours, label).
 
         The viewpoint shift is composed with the crop and resize into one warp straight to the
@@ -194,7 +198,7 @@ class Augmenter:
             yaw_std = math.radians(cfg.yaw_std_deg)
             yaw = float(np.clip(rng.normal(0, yaw_std), -2.5 * yaw_std, 2.5 * yaw_std))
             small = _shifted_input(img, self.cameras[camera], shift, yaw, pre)
-            steering = self.geometry.corrected(steering, shift, yaw, speed, cfg.recovery_s)
+            steering = corrected_steering(self.geometry, steering, shift, yaw, speed, cfg.recovery_s)
         else:
             small = crop_resize(img, pre)
         if cfg.flip_prob and rng.random() < cfg.flip_prob:

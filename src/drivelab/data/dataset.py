@@ -16,10 +16,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from drivelab.data.augment import Augmenter, AugmentConfig, SteeringGeometry, rig_cameras
+from drivelab.data.augment import AugmentConfig, Augmenter, rig_cameras
 from drivelab.data.preprocess import PreprocessConfig, preprocess, read_rgb
 from drivelab.data.reader import DrivingLog
 from drivelab.data.udacity import IMAGE_COLUMNS
+from drivelab.sim.vehicle import SteeringGeometry
 
 Label = Literal["steering", "curvature"]
 
@@ -37,8 +38,7 @@ class DrivingDataset(Dataset):
     def __init__(self, log: DrivingLog, spec: SampleSpec | None = None, augment: AugmentConfig | None = None, seed: int = 0) -> None:
         self.log, self.spec, self.seed = log, spec or SampleSpec(), seed
         self.epoch = 0
-        meta = next((m for m in log.meta if m), None)
-        self.augmenter = Augmenter(augment, rig_cameras(meta)) if augment is not None else None
+        self.augmenter = Augmenter(augment, rig_cameras(log.recording)) if augment is not None else None
         self.geometry = SteeringGeometry()
         self._paths = {c: log.images(c) for c in IMAGE_COLUMNS}
 
@@ -88,8 +88,9 @@ class EpochSampler(Sampler[int]):
         return self.n
 
 
-def make_loader(dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = True, workers: int = 2, seed: int = 0,
-                drop_last: bool = False) -> DataLoader:
+def make_loader(
+    dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = True, workers: int = 2, seed: int = 0, drop_last: bool = False
+) -> DataLoader:
     """A DataLoader with background workers (``workers=0``: in the main process); ``loader.sampler.set_epoch(e)``."""
     # workers start from a clean interpreter ("forkserver"/"spawn"): forking a process whose OpenCV and
     # torch thread pools are running can deadlock the children
@@ -98,9 +99,19 @@ def make_loader(dataset: DrivingDataset, batch_size: int = 64, shuffle: bool = T
         import multiprocessing as mp
 
         ctx = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-    return DataLoader(dataset, batch_size=batch_size, sampler=EpochSampler(len(dataset), seed, shuffle), num_workers=workers, drop_last=drop_last,
-                      persistent_workers=workers > 0, prefetch_factor=4 if workers > 0 else None, pin_memory=False,
-                      worker_init_fn=_worker_init if workers > 0 else None, multiprocessing_context=ctx, collate_fn=collate_channels_last)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=EpochSampler(len(dataset), seed, shuffle),
+        num_workers=workers,
+        drop_last=drop_last,
+        persistent_workers=workers > 0,
+        prefetch_factor=4 if workers > 0 else None,
+        pin_memory=False,
+        worker_init_fn=_worker_init if workers > 0 else None,
+        multiprocessing_context=ctx,
+        collate_fn=collate_channels_last,
+    )
 
 
 def collate_channels_last(batch: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:

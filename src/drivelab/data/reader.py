@@ -13,7 +13,6 @@ or unpickled: a log is text and JPEG files.
 from __future__ import annotations
 
 import csv
-import json
 import os
 import re
 import warnings
@@ -22,10 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
-from drivelab.data.udacity import COLUMNS, GROUND_TRUTH_NAME, IMAGE_COLUMNS, IMG_DIR, LOG_NAME, META_NAME, NUMERIC_COLUMNS, stamp_of
+from drivelab.data.udacity import (
+    COLUMNS,
+    GROUND_TRUTH_NAME,
+    IMAGE_COLUMNS,
+    IMG_DIR,
+    LOG_NAME,
+    META_NAME,
+    NUMERIC_COLUMNS,
+    RecordingMeta,
+    stamp_of,
+)
+from drivelab.errors import DrivelabError
 
 
-class LogError(ValueError):
+class LogError(DrivelabError, ValueError):
     """A driving log that cannot be read; the message names the file, row and field."""
 
 
@@ -50,7 +60,13 @@ class DrivingLog:
     source: np.ndarray  #: (N,) index into ``logs``
     row: np.ndarray  #: (N,) 1-based line number in its file
     logs: list[Path] = field(default_factory=list)
-    meta: list[dict | None] = field(default_factory=list)  #: each log's drivelab.json, if any
+    meta: list[RecordingMeta | None] = field(default_factory=list)  #: each log's drivelab.json, if any
+
+    @property
+    def recording(self) -> RecordingMeta | None:
+        """The first log's drivelab.json (rig and rate), if any log has one."""
+        return next((m for m in self.meta if m), None)
+
     ground_truth: dict[str, np.ndarray] | None = None  #: per row, when every log has ground_truth.csv
     dropped: int = 0  #: rows dropped for missing images
 
@@ -64,14 +80,27 @@ class DrivingLog:
 
     def subset(self, idx: np.ndarray) -> DrivingLog:
         gt = {k: v[idx] for k, v in self.ground_truth.items()} if self.ground_truth is not None else None
-        return DrivingLog(self.center[idx], self.left[idx], self.right[idx], self.steering[idx], self.throttle[idx], self.brake[idx],
-                          self.speed_mph[idx], self.source[idx], self.row[idx], self.logs, self.meta, gt, self.dropped)
+        return DrivingLog(
+            self.center[idx],
+            self.left[idx],
+            self.right[idx],
+            self.steering[idx],
+            self.throttle[idx],
+            self.brake[idx],
+            self.speed_mph[idx],
+            self.source[idx],
+            self.row[idx],
+            self.logs,
+            self.meta,
+            gt,
+            self.dropped,
+        )
 
     def timestamps_s(self) -> np.ndarray:
         """Per row, seconds since the first row of its log, from the image file names (NaN if none)."""
         out = np.full(len(self), np.nan)
         first: dict[int, float] = {}
-        for i, (c, lft, r, src) in enumerate(zip(self.center, self.left, self.right, self.source)):
+        for i, (c, lft, r, src) in enumerate(zip(self.center, self.left, self.right, self.source, strict=False)):
             st = stamp_of(os.path.basename(c or lft or r))
             if st is not None:
                 t = st.timestamp()
@@ -84,7 +113,7 @@ class DrivingLog:
         import hashlib
 
         h = hashlib.sha256()
-        for c, s in zip(self.center, self.steering):
+        for c, s in zip(self.center, self.steering, strict=False):
             h.update(os.path.basename(c).encode())
             h.update(np.float32(s).tobytes())
         return h.hexdigest()[:16]
@@ -150,7 +179,7 @@ def read_logs(paths: list[str | os.PathLike[str]] | tuple, strict: bool = False)
         rows = _parse(log_path)
         logs.append(log_path)
         meta_path = log_path.parent / META_NAME
-        metas.append(json.loads(meta_path.read_text()) if meta_path.exists() else None)
+        metas.append(RecordingMeta.read(meta_path) if meta_path.exists() else None)
         for line_no, rec in rows:
             for c in IMAGE_COLUMNS:
                 cols[c].append(resolve_image(rec[c], log_path.parent))
@@ -160,10 +189,19 @@ def read_logs(paths: list[str | os.PathLike[str]] | tuple, strict: bool = False)
             cols["row"].append(line_no)
         keys = [re.split(r"[\\/]", str(r["center"] or r["left"] or r["right"]))[-1] for _, r in rows]
         gts.append(_read_ground_truth(log_path.parent, keys))
-    log = DrivingLog(center=np.array(cols["center"], dtype=object), left=np.array(cols["left"], dtype=object), right=np.array(cols["right"], dtype=object),
-                     steering=np.array(cols["steering"], np.float32), throttle=np.array(cols["throttle"], np.float32),
-                     brake=np.array(cols["brake"], np.float32), speed_mph=np.array(cols["speed"], np.float32),
-                     source=np.array(cols["source"], np.int32), row=np.array(cols["row"], np.int32), logs=logs, meta=metas)
+    log = DrivingLog(
+        center=np.array(cols["center"], dtype=object),
+        left=np.array(cols["left"], dtype=object),
+        right=np.array(cols["right"], dtype=object),
+        steering=np.array(cols["steering"], np.float32),
+        throttle=np.array(cols["throttle"], np.float32),
+        brake=np.array(cols["brake"], np.float32),
+        speed_mph=np.array(cols["speed"], np.float32),
+        source=np.array(cols["source"], np.int32),
+        row=np.array(cols["row"], np.int32),
+        logs=logs,
+        meta=metas,
+    )
     if all(g is not None for g in gts) and gts:
         log.ground_truth = {k: np.concatenate([g[k] for g in gts]) for k in gts[0]}
     return _check_images(log, strict)
@@ -191,7 +229,7 @@ def _parse(log_path: Path) -> list[tuple[int, dict[str, object]]]:
             continue
         if len(fields) != len(order):
             raise LogError(_column_count_message(log_path, line_no, fields, len(order)))
-        rec = dict(zip(order, fields))
+        rec = dict(zip(order, fields, strict=False))
         parsed: dict[str, object] = {c: rec[c] for c in IMAGE_COLUMNS}
         for c in NUMERIC_COLUMNS:
             try:
@@ -202,8 +240,9 @@ def _parse(log_path: Path) -> list[tuple[int, dict[str, object]]]:
                 raise LogError(f"{log_path}: row {line_no}: column '{c}' must be finite, got {rec[c]!r}")
             parsed[c] = val
         if not -1.0 <= parsed["steering"] <= 1.0:  # type: ignore[operator]
-            raise LogError(f"{log_path}: row {line_no}: steering must be in [-1, 1] (normalised wheel angle, 1 = 25° right), "
-                           f"got {rec['steering']}")
+            raise LogError(
+                f"{log_path}: row {line_no}: steering must be in [-1, 1] (normalised wheel angle, 1 = 25° right), got {rec['steering']}"
+            )
         if not rec["center"] and not rec["left"] and not rec["right"]:
             raise LogError(f"{log_path}: row {line_no}: no image path in columns center, left, right")
         out.append((line_no, parsed))
@@ -221,10 +260,12 @@ def _column_count_message(path: Path, line_no: int, fields: list[str], expected:
     base = f"{path}: row {line_no}: expected {expected} columns ({','.join(COLUMNS)}), got {len(fields)}"
     numeric = fields[3:]
     if len(fields) > expected and numeric and all(_DIGITS.match(f) for f in numeric):
-        return (base + ". The numbers look written with a comma as decimal separator (e.g. '0,15' for 0.15), as the Udacity "
-                "simulator does under a comma-decimal locale; such a log cannot be split unambiguously. Re-record with the "
-                "system's number format set to use '.' (on Linux/macOS: LC_NUMERIC=C; on Windows: Region settings, decimal "
-                "symbol '.'), or re-export the log with another column separator.")
+        return (
+            base + ". The numbers look written with a comma as decimal separator (e.g. '0,15' for 0.15), as the Udacity "
+            "simulator does under a comma-decimal locale; such a log cannot be split unambiguously. Re-record with the "
+            "system's number format set to use '.' (on Linux/macOS: LC_NUMERIC=C; on Windows: Region settings, decimal "
+            "symbol '.'), or re-export the log with another column separator."
+        )
     return base
 
 
@@ -266,11 +307,46 @@ def _check_images(log: DrivingLog, strict: bool) -> DrivingLog:
             bad_rows.append(i)
     if not bad_rows:
         return log
-    msg = (f"{len(bad_rows)} of {len(log)} rows name missing, empty or truncated images; first: " + "; ".join(bad_names))
+    msg = f"{len(bad_rows)} of {len(log)} rows name missing, empty or truncated images; first: " + "; ".join(bad_names)
     if strict:
         raise LogError(msg)
     warnings.warn(msg + ". Those rows were dropped (strict=True / --strict makes this an error).", MissingImagesWarning, stacklevel=3)
     keep = np.setdiff1d(np.arange(len(log)), bad_rows)
     out = log.subset(keep)
     out.dropped = len(bad_rows)
+    return out
+
+
+def read_obstacle_labels(folder: str | os.PathLike[str]) -> dict[str, dict[str, object]]:
+    """drivelab's obstacle labels of a recording (``obstacles.csv``), by center image path; {} for a recording without.
+
+    Each: ``in_path`` (bool), ``kind`` (str, "" when none), ``distance_m`` and ``lateral_m`` (float, nan when none; lateral
+    relative to the car, left +), ``scenario``, ``track``.
+    """
+    from drivelab.data.udacity import OBSTACLE_COLUMNS, OBSTACLES_NAME
+    from drivelab.errors import FileFormatError
+
+    path = Path(folder) / OBSTACLES_NAME
+    if not path.exists():
+        return {}
+    out: dict[str, dict[str, object]] = {}
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = csv.reader(f)
+        head = next(rows, None)
+        if head is None or tuple(head[: len(OBSTACLE_COLUMNS)]) != OBSTACLE_COLUMNS:
+            raise FileFormatError(path, f"expected the header {','.join(OBSTACLE_COLUMNS)}, got {head}")
+        for n, row in enumerate(rows, start=2):
+            if len(row) < len(OBSTACLE_COLUMNS):
+                raise FileFormatError(path, f"line {n}: {len(row)} columns, expected {len(OBSTACLE_COLUMNS)}")
+            try:
+                out[row[0]] = {
+                    "track": int(row[1]),
+                    "scenario": row[3],
+                    "in_path": row[5] == "1",
+                    "kind": row[6],
+                    "distance_m": float(row[7]),
+                    "lateral_m": float(row[8]),
+                }
+            except ValueError as e:
+                raise FileFormatError(path, f"line {n}: {e}") from None
     return out

@@ -1,4 +1,7 @@
-"""Recording expert drives in the Udacity simulator's format, plus drivelab's ground truth.
+"""Writing recordings in the Udacity simulator's format, plus drivelab's ground truth.
+
+The drive loop's recorder part (:class:`drivelab.driving.parts.RecorderPart`) hands this
+writer the frames, the label and the ground truth of each step it records.
 
 Writes, per recorded frame: the JPEG images (each to a temporary name, then renamed, so a file
 under its final name is always complete), a row of ``ground_truth.csv``, and last a row of
@@ -14,34 +17,30 @@ import json
 import os
 import queue
 import threading
-import time
 from dataclasses import asdict
 from datetime import datetime, timedelta
 from pathlib import Path
 
 import cv2
+import numpy as np
 
-from drivelab.data.udacity import (GROUND_TRUTH_COLUMNS, GROUND_TRUTH_NAME, IMG_DIR, LOG_NAME, META_NAME, fmt, image_name,
-                                   stamp_of)
-from drivelab.driving import Step
-from drivelab.sim.simulator import SIM_VERSION, Simulator
-from drivelab.sim.vehicle import MPH_TO_MPS
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+from drivelab._io import atomic_write_bytes, atomic_write_text
+from drivelab.data.udacity import (
+    GROUND_TRUTH_COLUMNS,
+    GROUND_TRUTH_NAME,
+    IMG_DIR,
+    LOG_NAME,
+    META_NAME,
+    OBSTACLE_COLUMNS,
+    OBSTACLES_NAME,
+    RecordingMeta,
+    fmt,
+    image_name,
+    stamp_of,
+)
+from drivelab.sim.avoidance import nearest_in_path
+from drivelab.sim.simulator import SIM_VERSION, GroundTruth, Simulator
+from drivelab.types import MPH_TO_MPS, Controls
 
 
 def camera_meta(sim: Simulator) -> dict[str, dict]:
@@ -53,11 +52,19 @@ def camera_meta(sim: Simulator) -> dict[str, dict]:
 
 
 class Recorder:
-    """A drive-loop part that writes frames at ``fps`` to a Udacity-style folder (appending)."""
+    """Writes frames at ``fps`` to a Udacity-style folder (appending); fed by the drive loop's recorder part."""
 
-    def __init__(self, out_dir: str | os.PathLike[str], cameras: tuple[str, ...] = ("center", "left", "right"), fps: float = 30.0,
-                 header: bool = False, jpeg_quality: int = 90, clock_start: datetime | None = None, queue_size: int = 64,
-                 relative_paths: bool = False) -> None:
+    def __init__(
+        self,
+        out_dir: str | os.PathLike[str],
+        cameras: tuple[str, ...] = ("center", "left", "right"),
+        fps: float = 30.0,
+        header: bool = False,
+        jpeg_quality: int = 90,
+        clock_start: datetime | None = None,
+        queue_size: int = 64,
+        relative_paths: bool = False,
+    ) -> None:
         if not 0 < fps <= 1000:
             raise ValueError(f"fps must be in (0, 1000], got {fps}")
         if not cameras:
@@ -91,6 +98,7 @@ class Recorder:
         self._last_when: datetime | None = None
         self._next_t = 0.0
         self.rows = 0
+        self._obstacles = None  # obstacles.csv, opened by the first frame of a drive with obstacles
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._writer, name="drivelab-recorder", daemon=True)
@@ -120,33 +128,79 @@ class Recorder:
         if self._last_when is not None:  # the next drive's clock starts after the previous one's last frame
             self._clock = max(self._clock, self._last_when + timedelta(seconds=2))
         meta_path = self.out / META_NAME
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {"format": "udacity-driving-log", "recordings": []}
-        meta.update({"simulator": "drivelab", "simulator_version": SIM_VERSION, "fps": self.fps, "cameras": camera_meta(sim),
-                     "dt_s": sim.config.dt_s, "track_config": asdict(sim.config.track), "world_config": asdict(sim.config.world)})
-        meta["recordings"].append({"track": sim.track_seed, "started": self._clock.isoformat(timespec="milliseconds"), **settings})
+        meta = RecordingMeta.read(meta_path).raw if meta_path.exists() else {"format": "udacity-driving-log", "recordings": []}
+        meta.update(
+            {
+                "simulator": "drivelab",
+                "simulator_version": SIM_VERSION,
+                "fps": self.fps,
+                "cameras": camera_meta(sim),
+                "dt_s": sim.config.dt_s,
+                "track_config": asdict(sim.config.track),
+                "world_config": asdict(sim.config.world),
+                "scenario": {"name": sim.scenario.name, "seed": sim.scenario.seed, "obstacles": len(sim.scenario)},
+            }
+        )
+        meta.setdefault("recordings", []).append(
+            {"track": sim.track_seed, "started": self._clock.isoformat(timespec="milliseconds"), **settings}
+        )
         meta["tracks"] = sorted({r["track"] for r in meta["recordings"]})
         atomic_write_text(meta_path, json.dumps(meta, indent=2))
 
-    def on_step(self, step: Step) -> None:
+    def due(self, time_s: float) -> bool:
+        """Whether the frame at simulated time ``time_s`` is one to record (``fps`` frames per simulated second)."""
+        return time_s + 1e-9 >= self._next_t
+
+    def write(self, sim: Simulator, gt: GroundTruth, frames: dict[str, np.ndarray], label: Controls, executed: Controls) -> None:
+        """Record one frame: the images of ``self.cameras``, the ``label`` as the log's command, and the ground truth."""
         if self._error is not None:
             raise RuntimeError(f"recording to {self.out} failed") from self._error
-        gt = step.gt
-        if gt.time_s + 1e-9 < self._next_t:
-            return
         self._next_t += 1.0 / self.fps
-        sim = step.sim
-        label = step.label or step.controls
         when = self._clock + timedelta(seconds=gt.time_s)
         self._last_when = when
-        frames = sim.render(list(self.cameras))
+        frames = {c: frames[c] for c in self.cameras}
         names = {c: image_name(c, when) for c in self.cameras}
         curvature = sim.vehicle.curvature_inv_m(label.steering)
         row = [self._img_prefix + names[c] if c in names else "" for c in ("center", "left", "right")]
         log_row = row + [fmt(label.steering), fmt(label.throttle), fmt(label.brake), fmt(gt.speed_mps / MPH_TO_MPS)]
-        gt_row = [row[0] or row[1] or row[2], str(sim.track_seed), fmt(gt.time_s), fmt(gt.lateral_offset_m), fmt(gt.heading_error_rad),
-                  fmt(curvature), fmt(gt.lane_curvature_inv_m), fmt(gt.x_m), fmt(gt.y_m), fmt(gt.yaw_rad), fmt(gt.speed_mps),
-                  fmt(step.controls.steering)]
-        self._queue.put((frames, names, log_row, gt_row))
+        gt_row = [
+            row[0] or row[1] or row[2],
+            str(sim.track_seed),
+            fmt(gt.time_s),
+            fmt(gt.lateral_offset_m),
+            fmt(gt.heading_error_rad),
+            fmt(curvature),
+            fmt(gt.lane_curvature_inv_m),
+            fmt(gt.x_m),
+            fmt(gt.y_m),
+            fmt(gt.yaw_rad),
+            fmt(gt.speed_mps),
+            fmt(executed.steering),
+        ]
+        ob_row = self._obstacle_row(sim, gt, gt_row[0]) if sim.scenario.obstacles else None
+        self._queue.put((frames, names, log_row, gt_row, ob_row))
+
+    def _obstacle_row(self, sim: Simulator, gt: GroundTruth, center: str) -> list[str]:
+        """The label of the nearest in-path obstacle (ground truth) for ``obstacles.csv``; the file is created on first use."""
+        if self._obstacles is None:
+            path = self.out / OBSTACLES_NAME
+            new = not path.exists() or path.stat().st_size == 0
+            self._ensure_newline(path)
+            self._obstacles = open(path, "a", newline="", encoding="utf-8")
+            if new:
+                self._obstacles.write(",".join(OBSTACLE_COLUMNS) + "\n")
+                self._obstacles.flush()
+        o = nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle)
+        head = [
+            center,
+            str(sim.track_seed),
+            fmt(gt.time_s),
+            sim.scenario.name,
+            str(sim.scenario.seed if sim.scenario.seed is not None else ""),
+        ]
+        if o is None:
+            return head + ["0", "", "nan", "nan"]
+        return head + ["1", o.kind, fmt(max(o.distance_m, 0.0)), fmt(o.lateral_m - gt.lateral_offset_m)]
 
     def _writer(self) -> None:
         params = [cv2.IMWRITE_JPEG_QUALITY, self.quality]
@@ -159,7 +213,7 @@ class Recorder:
             if self._error is not None:
                 continue  # drain after a failure
             try:
-                frames, names, log_row, gt_row = item
+                frames, names, log_row, gt_row, ob_row = item
                 for cam, img in frames.items():
                     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), params)
                     if not ok:
@@ -167,6 +221,9 @@ class Recorder:
                     atomic_write_bytes(img_dir / names[cam], buf.tobytes())
                 gt_w.writerow(gt_row)
                 self._gt.flush()
+                if ob_row is not None and self._obstacles is not None:
+                    csv.writer(self._obstacles, lineterminator="\n").writerow(ob_row)
+                    self._obstacles.flush()
                 log_w.writerow(log_row)  # last: a row appears only once everything it names is on disk
                 self._log.flush()
                 self.rows += 1
@@ -179,52 +236,7 @@ class Recorder:
             self._thread.join()
         self._log.close()
         self._gt.close()
+        if self._obstacles is not None:
+            self._obstacles.close()
         if self._error is not None:
             raise RuntimeError(f"recording to {self.out} failed") from self._error
-
-
-class _TrackRecorder:
-    """Adapts one Recorder to one drive (the drive loop closes its parts when it ends)."""
-
-    def __init__(self, recorder: Recorder) -> None:
-        self.recorder = recorder
-
-    def on_step(self, step: Step) -> None:
-        self.recorder.on_step(step)
-
-    def close(self) -> None:
-        pass
-
-
-def record(out_dir: str | os.PathLike[str], tracks: list[int], laps: int | None = 1, seconds: float | None = None, fps: float = 30.0,
-           noise_std: float = 0.0, speed_mph: float = 20.0, cameras: tuple[str, ...] = ("center", "left", "right"), header: bool = False,
-           sim_config=None, seed: int = 0, progress: bool = True, clock_start: datetime | None = None,  # noqa: ANN001
-           relative_paths: bool = False) -> dict:
-    """Drive the expert on each track and append the frames to ``out_dir``. Returns a summary."""
-    from drivelab.driving import ExpertPilot, drive
-    from drivelab.sim.camera import select_cameras
-    from drivelab.sim.expert import ExpertConfig
-    from drivelab.sim.simulator import SimConfig
-
-    cfg = sim_config or SimConfig()
-    select_cameras(cfg.cameras, list(cameras))  # unknown names fail before anything is written
-    if fps > 1 / cfg.dt_s + 1e-9:
-        from dataclasses import replace
-
-        cfg = replace(cfg, dt_s=1.0 / fps)
-    wall = time.perf_counter()
-    rec = Recorder(out_dir, cameras=cameras, fps=fps, header=header, clock_start=clock_start, relative_paths=relative_paths)
-    results = []
-    try:
-        for k, track in enumerate(tracks):
-            sim = Simulator(track, cfg)
-            rec.start_track(sim, {"laps": laps, "seconds": seconds, "noise_std": noise_std, "speed_mph": speed_mph, "seed": seed + k})
-            pilot = ExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed + k)
-            res = drive(sim, pilot, laps=laps, max_seconds=seconds, parts=[_TrackRecorder(rec)], progress=progress)
-            results.append(res.summary())
-    finally:
-        rec.close()
-    wall = time.perf_counter() - wall
-    simulated = sum(r["elapsed_s"] for r in results)
-    return {"rows": rec.rows, "out": str(out_dir), "drives": results, "wall_s": wall, "realtime_factor": simulated / wall if wall else 0.0}
-

@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
-import math
+from dataclasses import replace
 from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from drivelab.sim.camera import CameraConfig, select_cameras, udacity_rig
-from drivelab.sim.simulator import GroundTruth, SimConfig, Simulator
-from drivelab.sim.track import TRAIN_SEED_LIMIT, TrackConfig
-from drivelab.sim.vehicle import VehicleConfig
-from drivelab.sim.world import WorldConfig
+from drivelab.envs.config import EnvConfig
+from drivelab.envs.observations import STATE_HIGH
+from drivelab.envs.pool import SimulatorPool
+from drivelab.envs.rewards import CRASH_REASONS, reward_terms
+from drivelab.errors import ConfigError, UnknownNameError
+from drivelab.sim.scenario import Scenario, ScenarioConfig
+from drivelab.sim.simulator import GroundTruth, Simulator
 
-STATE_HIGH = np.array([20.0, 20.0, math.pi], np.float32)  # |v| m/s, |d| m, |φ| rad bounds of the state vector
+__all__ = ["DriveEnv", "STATE_HIGH"]
 
 
 class DriveEnv(gym.Env):
@@ -26,131 +27,136 @@ class DriveEnv(gym.Env):
     more pinhole cameras (by default the Udacity simulator's center camera, 320×160).
 
     ## Action Space
-    ``Box(-1, 1, (3,), float32)``: (throttle, steering, brake). Steering positive = right, as in
-    the Udacity simulator. Throttle and brake act in [0, 1]; negative values count as 0 (the
-    box is symmetric because agents and checkers expect a normalised action space).
+    ``action="continuous"`` (default): ``Box(-1, 1, (3,), float32)``: (throttle, steering,
+    brake), steering positive = right; negative throttle/brake count as 0.
+    ``action="discrete"``: ``Discrete(27)``, the source paper's 9 steering × 3 throttle grid
+    (table in :class:`drivelab.envs.actions.DiscreteAction`); ``action="cruise"``: steering × target
+    speed (:class:`drivelab.envs.actions.CruiseAction`). ``frame_skip`` repeats each action.
 
     ## Observation Space
     - one camera and nothing else: ``Box(0, 255, (H, W, 3), uint8)``;
     - otherwise a ``Dict`` with one uint8 image per camera, and, when asked for, ``"state"``:
-      float32 (v m/s, d m, φ rad) — the paper's driving features — and ``"waypoints"``: the
-      next N lane-center points in the car frame, flattened (x0, y0, x1, y1, ...), metres.
+      float32 (v m/s, d m, φ rad) — the paper's driving features — ``"waypoints"``: the next N
+      lane-center points in the car frame, flattened (x0, y0, x1, y1, ...), metres, and
+      ``"flatten"``: the center image as a small grayscale grid. Types in :mod:`drivelab.envs.observations`.
 
     ## Rewards
-    Per step ``(v / v_max) · (cos φ − |sin φ| − |d| / (w/2))`` (Pérez-Gil et al.'s lane reward,
+    Named terms in ``info["reward_terms"]`` (they sum to the reward), weights in ``reward``
+    (:class:`drivelab.envs.rewards.RewardConfig`). Drive-v0's default: per step
+    ``(v / v_max) · (cos φ − |sin φ| − |d| / (w/2))`` (Pérez-Gil et al.'s lane reward,
     normalised; w the lane width), and ``-10`` on leaving the road or colliding.
 
     ## Starting State
     On the lane center at arc length 0 (or a random point with ``random_start``), at rest.
 
     ## Episode End
-    Terminated on leaving the road (a wheel beyond the edge), a collision, or after ``laps``
-    laps. Truncated by the registration's ``max_episode_steps``. ``info["end_reason"]`` says why.
+    Terminated on leaving the road (a wheel beyond the edge), a collision, beyond
+    ``max_lateral_offset_m`` from the lane center, or after ``laps`` laps; truncated after
+    ``time_limit_s`` or by the registration's ``max_episode_steps``. ``info["end_reason"]``
+    says why (``collision``, ``off_road``, ``off_lane``, ``laps_completed``, ``time_limit``).
 
     ## Arguments
-    ``track``: a fixed track seed, or None: ``reset(seed=N)`` drives track N, and a reset
-    without a seed draws a training track (0..9999) from the env's generator.
-    ``cameras``: camera names from the rig; ``camera_size``: (width, height) for all cameras;
-    ``state``/``waypoints``: extra observation parts; ``world``, ``track_config``,
-    ``vehicle``, ``rig``: simulator configuration.
+    ``config``: an :class:`EnvConfig`, or its fields as keywords (``track``, ``cameras``,
+    ``camera_size``, ``state``, ``waypoints``, ``world``, ...). ``track``: a fixed track seed, or
+    None: ``reset(seed=N)`` drives track N, and a reset without a seed draws a training track
+    (0..9999) from a pool of prebuilt ones. ``reset(options={"track": N, "scenario": S})``
+    picks a track and places a :class:`Scenario` or :class:`ScenarioConfig` on it.
 
     ## Version History
-    - v0: initial version.
+    - v0: initial version; reward terms, action and observation types, scenarios added without changing the defaults.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
-    def __init__(
-        self,
-        track: int | None = None,
-        cameras: tuple[str, ...] | list[str] = ("center",),
-        camera_size: tuple[int, int] | None = None,
-        state: bool = False,
-        waypoints: int = 0,
-        waypoint_spacing_m: float = 4.0,
-        laps: int = 1,
-        random_start: bool = False,
-        terminate_off_road: bool = True,
-        world: WorldConfig | None = None,
-        track_config: TrackConfig | None = None,
-        vehicle: VehicleConfig | None = None,
-        rig: tuple[CameraConfig, ...] | None = None,
-        render_mode: Literal["rgb_array"] | None = None,
-    ) -> None:
+    @classmethod
+    def default_config(cls) -> EnvConfig:
+        return EnvConfig()
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: Literal["rgb_array"] | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        if track is not None and (not isinstance(track, (int, np.integer)) or track < 0):
-            raise ValueError(f"track must be a track seed >= 0 or None, got {track!r}")
-        if not isinstance(waypoints, int) or waypoints < 0:
-            raise ValueError(f"waypoints must be an integer >= 0, got {waypoints!r}")
-        if not isinstance(laps, int) or laps < 1:
-            raise ValueError(f"laps must be an integer >= 1, got {laps!r}")
-        rig = tuple(rig) if rig is not None else udacity_rig()
-        chosen = select_cameras(rig, tuple(cameras))
-        if camera_size is not None:
-            w, h = camera_size
-            chosen = tuple(c.resized(int(w), int(h)) for c in chosen)
-        if not chosen and not state and not waypoints:
-            raise ValueError("the observation is empty: give at least one camera, state=True or waypoints > 0")
-        self.sim_config = SimConfig(track=track_config or TrackConfig(), vehicle=vehicle or VehicleConfig(),
-                                    world=world or WorldConfig(), cameras=chosen if chosen else rig[:1])
-        self.camera_names = [c.name for c in chosen]
-        self.fixed_track, self.use_state, self.n_waypoints = track, state, waypoints
-        self.waypoint_spacing_m, self.laps, self.random_start = waypoint_spacing_m, laps, random_start
-        self.terminate_off_road = terminate_off_road
+            raise ConfigError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        unknown = [k for k in kwargs if k not in EnvConfig.field_names()]
+        if unknown:
+            raise UnknownNameError(f"{type(self).__name__} argument", unknown[0], EnvConfig.field_names())
+        if kwargs.get("rig") is None:
+            kwargs.pop("rig", None)
+        for key in ("world", "track_config", "vehicle"):  # the old keywords took None for the default
+            if key in kwargs and kwargs[key] is None:
+                del kwargs[key]
+        self.config = replace(config or self.default_config(), **kwargs)
+        cfg = self.config
         self.render_mode = render_mode
-        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-        parts: dict[str, spaces.Space] = {c.name: spaces.Box(0, 255, (c.height_px, c.width_px, 3), np.uint8) for c in chosen}
-        if state:
-            parts["state"] = spaces.Box(-STATE_HIGH, STATE_HIGH, (3,), np.float32)
-        if waypoints:
-            parts["waypoints"] = spaces.Box(-100.0, 100.0, (2 * waypoints,), np.float32)
-        self._single_image = len(parts) == 1 and bool(chosen)
-        self.observation_space = parts[self.camera_names[0]] if self._single_image else spaces.Dict(parts)
+        self.action_type = cfg.action_type()
+        self.observation_type = cfg.observation_type()
+        self.action_space = self.action_type.space()
+        self.observation_space = self.observation_type.space()
+        self.sim_config = cfg.sim_config()
+        self.camera_names = list(self.observation_type.cameras)
+        self._pool = SimulatorPool(self.sim_config, cfg.track_pool, cfg.pool_refresh_episodes)
+        self._dt_s = self.sim_config.dt_s
         self.sim: Simulator | None = None
 
     # --- gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         super().reset(seed=seed)
-        options = options or {}
+        cfg, options = self.config, dict(options or {})
+        unknown = [k for k in options if k not in ("track", "scenario")]
+        if unknown:
+            raise UnknownNameError("reset option", unknown[0], ["track", "scenario"])
         if "track" in options:
-            track = int(options["track"])
-        elif self.fixed_track is not None:
-            track = int(self.fixed_track)
-        elif seed is not None:
-            track = int(seed)
+            self.sim = self._pool.track(int(options["track"]))
+        elif cfg.track is not None:
+            self.sim = self._pool.track(cfg.track)
+        elif seed is not None and cfg.seed_picks_track:
+            self.sim = self._pool.track(int(seed))
         else:
-            track = int(self.np_random.integers(TRAIN_SEED_LIMIT))
-        if self.sim is None or self.sim.track_seed != track:
-            self.sim = Simulator(track, self.sim_config)
-        s0 = float(self.np_random.uniform(0, self.sim.track.length_m)) if self.random_start else 0.0
-        gt = self.sim.reset(s_m=s0)
-        self._start_progress = gt.progress_m
-        return self._observe(gt), self._info(gt, None)
+            self.sim = self._pool.random_training(self.np_random)
+        scenario = options.get("scenario")
+        if scenario is None:  # a pooled simulator keeps the last episode's obstacles unless told otherwise
+            scenario = self.sim_config.scenario
+        if not isinstance(scenario, (Scenario, ScenarioConfig)):
+            raise ConfigError(f"reset option 'scenario' must be a Scenario or a ScenarioConfig, got {type(scenario).__name__}")
+        s0 = float(self.np_random.uniform(0, self.sim.track.length_m)) if cfg.random_start else 0.0
+        gt = self.sim.reset(s_m=s0, scenario=scenario)
+        self._half_lane_m = self.sim.track.config.lane_width_m / 2
+        self._top_speed_mps = self.sim.vehicle.config.top_speed_mps
+        return self._observe(gt), self._info(gt, None, {})
 
-    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self.sim is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (3,):
-            raise ValueError(f"action must have 3 components (throttle, steering, brake), got shape {np.shape(action)}")
-        a = np.clip(a, -1.0, 1.0)
-        gt = self.sim.step(max(a[0], 0.0), a[1], max(a[2], 0.0))
+        c = self.action_type.to_controls(action, self.sim.ground_truth.speed_mps)
+        cruise = self.action_type.name == "cruise"  # its pedals follow the speed on every step of the repeat
+        terms: dict[str, float] = {}
+        terminated = truncated = False
         reason = None
+        gt = self.sim.ground_truth
+        for k in range(self.config.frame_skip):
+            prev = gt
+            if cruise and k:
+                c = self.action_type.to_controls(action, gt.speed_mps)
+            gt = self.sim.step(c.throttle, c.steering, c.brake)
+            terminated, truncated, reason = self._episode_end(gt)
+            for k, val in reward_terms(self.config.reward, prev, gt, reason, self._top_speed_mps, self._half_lane_m, self._dt_s).items():
+                terms[k] = terms.get(k, 0.0) + val
+            if terminated or truncated:
+                break
+        return self._observe(gt), float(sum(terms.values())), terminated, truncated, self._info(gt, reason, terms)
+
+    def _episode_end(self, gt: GroundTruth) -> tuple[bool, bool, str | None]:
+        """(terminated, truncated, reason): the one place that decides when an episode ends."""
+        cfg = self.config
         if gt.collision:
-            reason = "collision"
-        elif gt.off_road and self.terminate_off_road:
-            reason = "off_road"
-        elif gt.lap >= self.laps:
-            reason = "laps_completed"
-        if reason in ("collision", "off_road"):
-            reward = -10.0
-        else:
-            v_max = self.sim.vehicle.config.top_speed_mps
-            half_lane = self.sim.track.config.lane_width_m / 2
-            phi = gt.heading_error_rad
-            reward = gt.speed_mps / v_max * (math.cos(phi) - abs(math.sin(phi)) - abs(gt.lateral_offset_m) / half_lane)
-        return self._observe(gt), float(reward), reason is not None, False, self._info(gt, reason)
+            return True, False, "collision"
+        if gt.off_road and cfg.terminate_off_road:
+            return True, False, "off_road"
+        if cfg.max_lateral_offset_m is not None and abs(gt.lateral_offset_m) > cfg.max_lateral_offset_m:
+            return True, False, "off_lane"
+        if gt.lap >= cfg.laps:
+            return True, False, "laps_completed"
+        if cfg.time_limit_s is not None and gt.time_s >= cfg.time_limit_s - 1e-9:
+            return False, True, "time_limit"
+        return False, False, None
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.sim is None:
@@ -160,20 +166,15 @@ class DriveEnv(gym.Env):
     # --- helpers -----------------------------------------------------------------------------
     def _observe(self, gt: GroundTruth) -> Any:
         assert self.sim is not None
-        images = {n: self.sim.render_camera(n) for n in self.camera_names}
-        if self._single_image:
-            return images[self.camera_names[0]]
-        obs: dict[str, np.ndarray] = dict(images)
-        if self.use_state:
-            obs["state"] = np.clip(np.array([gt.speed_mps, gt.lateral_offset_m, gt.heading_error_rad], np.float32), -STATE_HIGH, STATE_HIGH)
-        if self.n_waypoints:
-            wp = self.sim.track.waypoints(gt.x_m, gt.y_m, gt.yaw_rad, gt.s_m, self.n_waypoints, self.waypoint_spacing_m)
-            obs["waypoints"] = np.clip(wp.reshape(-1), -100.0, 100.0).astype(np.float32)
-        return obs
+        frames = {n: self.sim.render_camera(n) for n in self.camera_names}
+        return self.observation_type.observe(frames, gt, self.sim.track)
 
-    def _info(self, gt: GroundTruth, reason: str | None) -> dict[str, Any]:
+    def _info(self, gt: GroundTruth, reason: str | None, terms: dict[str, float]) -> dict[str, Any]:
         assert self.sim is not None
         info = gt.as_dict()
         info["track"] = self.sim.track_seed
+        info["track_length_m"] = self.sim.track.length_m
         info["end_reason"] = reason
+        info["crashed"] = reason in CRASH_REASONS
+        info["reward_terms"] = terms
         return info

@@ -122,7 +122,14 @@ class Camera:
 
     def rays_car(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Unit-free ray directions (M, 3) in the car frame through pixels (u, v)."""
-        d_cam = np.stack([(np.asarray(u, float) - self.K[0, 2]) / self.K[0, 0], (np.asarray(v, float) - self.K[1, 2]) / self.K[1, 1], np.ones(np.shape(u))], axis=-1)
+        d_cam = np.stack(
+            [
+                (np.asarray(u, float) - self.K[0, 2]) / self.K[0, 0],
+                (np.asarray(v, float) - self.K[1, 2]) / self.K[1, 1],
+                np.ones(np.shape(u)),
+            ],
+            axis=-1,
+        )
         return d_cam @ self.R_car_from_cam.T
 
     def ground_from_pixel(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivelab import _validate as v
-from drivelab.sim.simulator import GroundTruth, Simulator
-from drivelab.sim.vehicle import MPH_TO_MPS
+from drivelab.sim.simulator import GroundTruth
+from drivelab.sim.track import Track
+from drivelab.sim.vehicle import Vehicle, VehicleConfig
+from drivelab.types import MPH_TO_MPS, Controls
 
 
 @dataclass(frozen=True)
@@ -43,18 +45,21 @@ class ExpertConfig:
         v.positive(o, "noise_tau_s", self.noise_tau_s)
 
 
-@dataclass(frozen=True)
-class Controls:
-    throttle: float
-    steering: float  #: positive = right, in [-1, 1]
-    brake: float
-
-
 class ExpertDriver:
-    def __init__(self, sim: Simulator, config: ExpertConfig | None = None, seed: int = 0) -> None:
-        self.sim, self.config = sim, config or ExpertConfig()
+    """The expert for one track: knows the lane's curvature everywhere (ground truth), drives the car of ``vehicle``."""
+
+    def __init__(
+        self,
+        track: Track,
+        config: ExpertConfig | None = None,
+        seed: int = 0,
+        vehicle: VehicleConfig | None = None,
+        dt_s: float = 1.0 / 30.0,
+    ) -> None:
+        self.track, self.config, self.dt_s = track, config or ExpertConfig(), dt_s
+        self.vehicle = Vehicle(vehicle)
         self.rng = np.random.default_rng(seed)
-        tr = sim.track
+        tr = track
         k_lane = tr.curvature_inv_m / (1.0 - tr.curvature_inv_m * tr.lane_offset_m)
         self._k_lane = k_lane.tolist()
         # the sharpest bend within the preview distance ahead of each sample (circular sliding max)
@@ -75,11 +80,11 @@ class ExpertDriver:
     def target_speed_mps(self, gt: GroundTruth) -> float:
         cfg = self.config
         v_set = cfg.speed_mph * MPH_TO_MPS
-        k = self._k_ahead[int(gt.s_m / self.sim.track.spacing_m) % self.sim.track.n]
+        k = self._k_ahead[int(gt.s_m / self.track.spacing_m) % self.track.n]
         return min(v_set, math.sqrt(cfg.max_lateral_accel_mps2 / max(k, 1e-6)))
 
     def _lane_curvature(self, s_m: float) -> float:
-        tr = self.sim.track
+        tr = self.track
         f = (s_m % tr.length_m) / tr.spacing_m
         i = int(f) % tr.n
         t = f - int(f)
@@ -87,8 +92,7 @@ class ExpertDriver:
 
     def label(self, gt: GroundTruth, target_speed_mps: float | None = None) -> Controls:
         """The expert's clean command for the current state."""
-        cfg, veh = self.config, self.sim.vehicle
-        dt = self.sim.config.dt_s
+        cfg, veh, dt = self.config, self.vehicle, self.dt_s
         speed = max(gt.speed_mps, 3.0)
         k_ff = self._lane_curvature(gt.s_m + gt.speed_mps * dt)
         w, z = cfg.natural_freq_rad_s, cfg.damping
@@ -96,7 +100,7 @@ class ExpertDriver:
         beta_ff = math.atan(0.5 * veh.config.wheelbase_m * float(k_ff))
         course_error = gt.heading_error_rad + beta_ff
         # curvature to command (left +): follow the lane, then close the error loop
-        kappa = float(k_ff) - (2 * z * w * speed * course_error + w * w * gt.lateral_offset_m) / speed ** 2
+        kappa = float(k_ff) - (2 * z * w * speed * course_error + w * w * gt.lateral_offset_m) / speed**2
         steering = max(-1.0, min(1.0, veh.steering_for_curvature(-kappa)))
         target = self.target_speed_mps(gt) if target_speed_mps is None else target_speed_mps
         err = target - gt.speed_mps
@@ -106,10 +110,9 @@ class ExpertDriver:
             brake, throttle = min(-0.25 * err, 1.0), 0.0
         return Controls(throttle=max(0.0, min(1.0, throttle)), steering=steering, brake=brake)
 
-    def act(self, gt: GroundTruth | None = None) -> tuple[Controls, Controls]:
+    def act(self, gt: GroundTruth) -> tuple[Controls, Controls]:
         """(executed, label): the executed command carries the steering perturbation."""
-        gt = gt or self.sim.ground_truth
-        cfg, dt = self.config, self.sim.config.dt_s
+        cfg, dt = self.config, self.dt_s
         target = self.target_speed_mps(gt)
         lab = self.label(gt, target)
         err = target - gt.speed_mps

@@ -15,11 +15,12 @@ import numpy as np
 from drivelab import _validate as v
 from drivelab.sim.camera import Camera, CameraConfig, select_cameras, udacity_rig, validate_rig
 from drivelab.sim.render import CameraRenderer, SceneMesh, TopDownRenderer
+from drivelab.sim.scenario import Scenario, ScenarioConfig, scenario_objects
 from drivelab.sim.track import Track, TrackConfig
 from drivelab.sim.vehicle import Vehicle, VehicleConfig
-from drivelab.sim.world import World, WorldConfig, build_world
+from drivelab.sim.world import World, WorldConfig, WorldObjects, build_world
 
-SIM_VERSION = "0.1.0"
+SIM_VERSION = "0.2.0"  #: 0.2: obstacles are a per-episode scenario layer (placed by their own seeded generators)
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,7 @@ class SimConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     cameras: tuple[CameraConfig, ...] = field(default_factory=udacity_rig)
     dt_s: float = 1.0 / 30.0  #: fixed step (the paper records at 30 fps)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)  #: what stands on the road (per reset, see ``reset(scenario=)``)
 
     def __post_init__(self) -> None:
         validate_rig(self.cameras)
@@ -55,6 +57,7 @@ class GroundTruth:
     steering: float  #: applied steering command, positive = right
     throttle: float
     brake: float
+    collision_index: int = -1  #: index in ``sim.scenario.obstacles`` of the obstacle the body overlaps (-1: none)
 
     def as_dict(self) -> dict[str, float | int | bool]:
         return dict(self.__dict__)
@@ -78,8 +81,17 @@ def load_world(seed: int, track_config: TrackConfig, world_config: WorldConfig) 
 
 
 class Simulator:
-    def __init__(self, track_seed: int, config: SimConfig | None = None, track: Track | None = None) -> None:
-        """The simulator of track ``track_seed``; or of a given ``track`` (e.g. :meth:`Track.circle`)."""
+    def __init__(
+        self,
+        track_seed: int,
+        config: SimConfig | None = None,
+        track: Track | None = None,
+        scenario: Scenario | ScenarioConfig | None = None,
+    ) -> None:
+        """The simulator of track ``track_seed``; or of a given ``track`` (e.g. :meth:`Track.circle`).
+
+        ``scenario``: the obstacles on the road (default: ``config.scenario`` built for this track).
+        """
         self.config = config or SimConfig()
         self.track_seed = int(track_seed)
         if track is not None:
@@ -88,17 +100,53 @@ class Simulator:
             self.world = load_world(self.track_seed, self.config.track, self.config.world)
         self.track = self.world.track
         self.cameras = {c.name: Camera(c) for c in self.config.cameras}
-        mesh = SceneMesh(self.world)
+        mesh = SceneMesh(self.world.objects, self.world.sun_dir)
         self._renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
         self._topdown: dict[tuple[int, float], TopDownRenderer] = {}
         self.vehicle = Vehicle(self.config.vehicle)
-        o = self.world.objects
-        self._obj_half = o.footprint_half_extents()
-        self._obj_reach = np.hypot(self._obj_half[:, 0], self._obj_half[:, 1]) if len(o) else np.zeros(0)
+        self._static = self._collision_set(self.world.objects)
+        self.set_scenario(scenario if scenario is not None else self.config.scenario)
         self.reset()
 
+    # --- scenario: the dynamic layer ----------------------------------------------------------
+    def set_scenario(self, scenario: Scenario | ScenarioConfig | None) -> Scenario:
+        """Place a scenario's obstacles (the static world stays as it is); None: no obstacles."""
+        if scenario is None:
+            scenario = Scenario()
+        elif isinstance(scenario, ScenarioConfig):
+            scenario = scenario.build(self.track)
+        elif not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be a Scenario, a ScenarioConfig or None, got {type(scenario).__name__}")
+        self.scenario = scenario
+        self._place_obstacles(0.0)
+        return scenario
+
+    def _place_obstacles(self, time_s: float) -> None:
+        self.obstacles = scenario_objects(self.track, self.scenario, time_s)
+        if self.world.brightness != 1.0:  # lit like the world around them (their shadows are not drawn)
+            self.obstacles.color = np.clip(self.obstacles.color * self.world.brightness, 0, 255).astype(np.uint8)
+        self._dynamic = self._collision_set(self.obstacles)
+        self._dynamic_mesh = SceneMesh(self.obstacles, self.world.sun_dir) if len(self.obstacles) else None
+
+    @staticmethod
+    def _collision_set(o: WorldObjects) -> tuple[WorldObjects, np.ndarray, np.ndarray]:
+        half = o.footprint_half_extents()
+        return o, half, np.hypot(half[:, 0], half[:, 1]) if len(o) else np.zeros(0)
+
     # --- stepping ---------------------------------------------------------------------------
-    def reset(self, s_m: float = 0.0, lateral_offset_m: float = 0.0, heading_offset_rad: float = 0.0, speed_mps: float = 0.0) -> GroundTruth:
+    def reset(
+        self,
+        s_m: float = 0.0,
+        lateral_offset_m: float = 0.0,
+        heading_offset_rad: float = 0.0,
+        speed_mps: float = 0.0,
+        scenario: Scenario | ScenarioConfig | None = None,
+    ) -> GroundTruth:
+        """Put the car on the lane at arc length ``s_m`` (at rest by default); a ``scenario`` replaces the obstacles."""
+        if scenario is not None:
+            self.set_scenario(scenario)
+        elif self.scenario.moving:
+            self._place_obstacles(0.0)
         x, y, yaw = self.track.lane_pose(s_m, lateral_offset_m)
         self.vehicle.reset(x, y, yaw + heading_offset_rad, speed_mps)
         self.time_s = 0.0
@@ -108,12 +156,19 @@ class Simulator:
         self.ground_truth = self._measure()
         return self.ground_truth
 
-    def place_on_lane_center(self) -> GroundTruth:
-        """Put the car back on the lane center, aligned with the lane (a safety driver's intervention)."""
+    def place_on_lane_center(self, max_advance_m: float = 40.0) -> GroundTruth:
+        """Put the car back on the lane center, aligned with the lane (a safety driver's intervention).
+
+        Where the lane center is occupied (the car hit something standing in the lane), the car is
+        put down just past it, in steps of 0.5 m up to ``max_advance_m`` ahead, as a safety driver
+        would steer around it; the distance skipped does not count as progress.
+        """
         gt = self.ground_truth
-        x, y, yaw = self.track.lane_pose(gt.s_m)
         st = self.vehicle.state
-        st.x_m, st.y_m, st.yaw_rad = x, y, yaw
+        for ahead in np.arange(0.0, max_advance_m + 1e-9, 0.5):
+            st.x_m, st.y_m, st.yaw_rad = self.track.lane_pose(gt.s_m + float(ahead))
+            if not self._collides():
+                break
         self._hint = None
         self.ground_truth = self._measure(keep_progress=True)
         return self.ground_truth
@@ -124,6 +179,8 @@ class Simulator:
                 raise ValueError(f"control {name} must be a finite number, got {val!r}")
         self.vehicle.step(float(throttle), float(steering), float(brake), self.config.dt_s)
         self.time_s += self.config.dt_s
+        if self.scenario.moving:
+            self._place_obstacles(self.time_s)
         self.ground_truth = self._measure()
         return self.ground_truth
 
@@ -140,26 +197,59 @@ class Simulator:
         if self._s_prev is not None and not keep_progress:
             self._progress += (s - self._s_prev + tr.length_m / 2) % tr.length_m - tr.length_m / 2
         self._s_prev = s
+        hit = self._obstacle_hit()
+        collision = hit >= 0 or self._collides_with(*self._static)
         return GroundTruth(
-            time_s=self.time_s, x_m=st.x_m, y_m=st.y_m, yaw_rad=st.yaw_rad, speed_mps=st.speed_mps,
+            time_s=self.time_s,
+            x_m=st.x_m,
+            y_m=st.y_m,
+            yaw_rad=st.yaw_rad,
+            speed_mps=st.speed_mps,
             lateral_offset_m=road_off - tr.lane_offset_m,
             heading_error_rad=(st.yaw_rad - heading + math.pi) % (2 * math.pi) - math.pi,
-            lane_curvature_inv_m=float(k / (1.0 - k * tr.lane_offset_m)), s_m=s, progress_m=self._progress,
+            lane_curvature_inv_m=float(k / (1.0 - k * tr.lane_offset_m)),
+            s_m=s,
+            progress_m=self._progress,
             lap=int(math.floor(self._progress / tr.length_m)) if self._progress > 0 else 0,
-            off_road=off_road, collision=self._collides(), steering=st.steering, throttle=st.throttle, brake=st.brake)
+            off_road=off_road,
+            collision=collision,
+            collision_index=hit,
+            steering=st.steering,
+            throttle=st.throttle,
+            brake=st.brake,
+        )
 
     def _collides(self) -> bool:
-        o = self.world.objects
+        return self._collides_with(*self._dynamic) or self._collides_with(*self._static)
+
+    def _obstacle_hit(self) -> int:
+        """Index of the first scenario obstacle the car's body overlaps, -1 when none (no cost without obstacles)."""
+        if len(self._dynamic[0]) == 0:
+            return -1
+        return self._first_hit(*self._dynamic)
+
+    def _collides_with(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray) -> bool:
+        return self._first_hit(o, half, reach) >= 0
+
+    def _first_hit(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray) -> int:
         if len(o) == 0:
-            return False
+            return -1
         st, cfg = self.vehicle.state, self.vehicle.config
         d = np.hypot(o.xy[:, 0] - st.x_m, o.xy[:, 1] - st.y_m)
-        near = np.nonzero(d < self._obj_reach + math.hypot(cfg.length_m, cfg.width_m) / 2)[0]
+        near = np.nonzero(d < reach + math.hypot(cfg.length_m, cfg.width_m) / 2)[0]
         for i in near:  # separating-axis test between two rectangles
-            if _rects_overlap((st.x_m, st.y_m), st.yaw_rad, cfg.length_m / 2, cfg.width_m / 2,
-                              o.xy[i], float(o.yaw[i]), float(self._obj_half[i, 0]), float(self._obj_half[i, 1])):
-                return True
-        return False
+            if _rects_overlap(
+                (st.x_m, st.y_m),
+                st.yaw_rad,
+                cfg.length_m / 2,
+                cfg.width_m / 2,
+                o.xy[i],
+                float(o.yaw[i]),
+                float(half[i, 0]),
+                float(half[i, 1]),
+            ):
+                return int(i)
+        return -1
 
     # --- rendering --------------------------------------------------------------------------
     @property
@@ -170,30 +260,37 @@ class Simulator:
         """Frames (H, W, 3) RGB uint8 of the named cameras (all by default) at the car's pose."""
         names = list(self.cameras) if names is None else [c.name for c in select_cameras(self.config.cameras, names)]
         st = self.vehicle.state
-        return {n: self._renderers[n].render(st.x_m, st.y_m, st.yaw_rad) for n in names}
+        return {n: self._renderers[n].render(st.x_m, st.y_m, st.yaw_rad, dynamic=self._dynamic_mesh) for n in names}
 
     def render_camera(self, name: str, out: np.ndarray | None = None) -> np.ndarray:
         if name not in self._renderers:
             select_cameras(self.config.cameras, [name])  # raises with the valid names
         st = self.vehicle.state
-        return self._renderers[name].render(st.x_m, st.y_m, st.yaw_rad, out=out)
+        return self._renderers[name].render(st.x_m, st.y_m, st.yaw_rad, out=out, dynamic=self._dynamic_mesh)
 
     def render_pose(self, name: str, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
         """A frame of one camera with the car at an arbitrary pose (for augmentation checks)."""
         select_cameras(self.config.cameras, [name])
-        return self._renderers[name].render(x_m, y_m, yaw_rad)
+        return self._renderers[name].render(x_m, y_m, yaw_rad, dynamic=self._dynamic_mesh)
 
     def render_topdown(self, size_px: int = 320, span_m: float = 60.0, trail_xy: np.ndarray | None = None) -> np.ndarray:
         key = (size_px, span_m)
         if key not in self._topdown:
             self._topdown[key] = TopDownRenderer(self.world, size_px, span_m)
         st, cfg = self.vehicle.state, self.vehicle.config
-        return self._topdown[key].render(st.x_m, st.y_m, st.yaw_rad, (cfg.length_m, cfg.width_m), trail_xy)
+        return self._topdown[key].render(st.x_m, st.y_m, st.yaw_rad, (cfg.length_m, cfg.width_m), trail_xy, dynamic=self.obstacles)
 
 
-def _rects_overlap(c1: tuple[float, float], yaw1: float, hl1: float, hw1: float, c2: np.ndarray, yaw2: float, hl2: float, hw2: float) -> bool:
+def _rects_overlap(
+    c1: tuple[float, float], yaw1: float, hl1: float, hw1: float, c2: np.ndarray, yaw2: float, hl2: float, hw2: float
+) -> bool:
     dx, dy = float(c2[0]) - c1[0], float(c2[1]) - c1[1]
-    axes = [(math.cos(yaw1), math.sin(yaw1)), (-math.sin(yaw1), math.cos(yaw1)), (math.cos(yaw2), math.sin(yaw2)), (-math.sin(yaw2), math.cos(yaw2))]
+    axes = [
+        (math.cos(yaw1), math.sin(yaw1)),
+        (-math.sin(yaw1), math.cos(yaw1)),
+        (math.cos(yaw2), math.sin(yaw2)),
+        (-math.sin(yaw2), math.cos(yaw2)),
+    ]
     a1, b1, a2, b2 = axes
     for ax, ay in axes:
         r1 = hl1 * abs(a1[0] * ax + a1[1] * ay) + hw1 * abs(b1[0] * ax + b1[1] * ay)

@@ -134,7 +134,7 @@ class Track:
         rng = np.random.default_rng(np.random.SeedSequence([0x7A3C, int(seed)]))
         r0 = rng.uniform(*cfg.mean_radius_range_m)
         ks = np.arange(2, cfg.harmonics + 1)
-        amp = rng.uniform(-1.0, 1.0, len(ks)) / ks ** 0.8
+        amp = rng.uniform(-1.0, 1.0, len(ks)) / ks**0.8
         phase = rng.uniform(0, 2 * np.pi, len(ks))
         curviness = rng.uniform(*cfg.curviness)
         theta = np.linspace(0, 2 * np.pi, 4096, endpoint=False)
@@ -159,10 +159,12 @@ class Track:
         return cls.from_polar(r0, lo * curviness * amp, ks, phase, cfg, seed=int(seed))
 
     @classmethod
-    def from_polar(cls, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray, config: TrackConfig, seed: int | None = None) -> Track:
+    def from_polar(
+        cls, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray, config: TrackConfig, seed: int | None = None
+    ) -> Track:
         dense = np.linspace(0, 2 * np.pi, 16384, endpoint=False)
         r, dr, _ = _polar(dense, r0, amp, ks, phase)
-        speed = np.sqrt(r ** 2 + dr ** 2)  # |d(xy)/dθ|
+        speed = np.sqrt(r**2 + dr**2)  # |d(xy)/dθ|
         s_dense = np.concatenate([[0.0], np.cumsum((speed + np.roll(speed, -1)) / 2 * (dense[1] - dense[0]))])
         length = s_dense[-1]
         n = max(int(round(length / config.sample_spacing_m)), 16)
@@ -194,9 +196,9 @@ class Track:
         if hint is None:
             out = np.empty(len(pts), dtype=np.int64)
             for start in range(0, len(pts), 256):  # chunks bound the (M, N) distance matrix
-                chunk = pts[start:start + 256]
+                chunk = pts[start : start + 256]
                 d2 = (chunk[:, None, 0] - self.xy[None, :, 0]) ** 2 + (chunk[:, None, 1] - self.xy[None, :, 1]) ** 2
-                out[start:start + 256] = np.argmin(d2, axis=1)
+                out[start : start + 256] = np.argmin(d2, axis=1)
             return out
         hint = np.broadcast_to(np.asarray(hint, dtype=np.int64), (len(pts),))
         idx = (hint[:, None] + np.arange(-window, window + 1)[None, :]) % self.n
@@ -218,7 +220,7 @@ class Track:
         i0 = np.where(t_fwd >= 0, i, (i - 1) % self.n)
         i1 = (i0 + 1) % self.n
         seg = self.xy[i1] - self.xy[i0]
-        seg_len2 = (seg ** 2).sum(axis=1)
+        seg_len2 = (seg**2).sum(axis=1)
         t = np.clip(((pts - self.xy[i0]) * seg).sum(axis=1) / seg_len2, 0.0, 1.0)
         foot = self.xy[i0] + seg * t[:, None]
         rel = pts - foot
@@ -228,8 +230,14 @@ class Track:
         heading = wrap_angle(self.heading_rad[i0] + t * dh)
         kappa = self.curvature_inv_m[i0] * (1 - t) + self.curvature_inv_m[i1] * t
         s = (self.s_m[i0] + t * self.spacing_m) % self.length_m
-        return Projection(index=i0, s_m=s, road_offset_m=road_offset, lateral_offset_m=road_offset - self.lane_offset_m,
-                          heading_rad=heading, curvature_inv_m=kappa)
+        return Projection(
+            index=i0,
+            s_m=s,
+            road_offset_m=road_offset,
+            lateral_offset_m=road_offset - self.lane_offset_m,
+            heading_rad=heading,
+            curvature_inv_m=kappa,
+        )
 
     def project_point(self, x: float, y: float, hint: int | None = None) -> tuple[int, float, float, float, float]:
         """Fast projection of one point: (segment index, s, road offset, heading, curvature).
@@ -325,7 +333,7 @@ def _polar(theta: np.ndarray, r0: float, amp: np.ndarray, ks: np.ndarray, phase:
     arg = ks[None, :] * theta[:, None] + phase[None, :]
     r = r0 * (1 + (amp * np.cos(arg)).sum(axis=1))
     dr = r0 * (-(amp * ks * np.sin(arg)).sum(axis=1))
-    ddr = r0 * (-(amp * ks ** 2 * np.cos(arg)).sum(axis=1))
+    ddr = r0 * (-(amp * ks**2 * np.cos(arg)).sum(axis=1))
     return r, dr, ddr
 
 
@@ -335,7 +343,7 @@ def _polar_geometry(theta: np.ndarray, r: np.ndarray, dr: np.ndarray, ddr: np.nd
     ddx = ddr * c - 2 * dr * s - r * c
     ddy = ddr * s + 2 * dr * c - r * s
     speed = np.hypot(dx, dy)
-    kappa = (dx * ddy - dy * ddx) / speed ** 3
+    kappa = (dx * ddy - dy * ddx) / speed**3
     return np.arctan2(dy, dx), speed, kappa
 
 

@@ -11,8 +11,7 @@ import math
 from dataclasses import dataclass
 
 from drivelab import _validate as v
-
-MPH_TO_MPS = 0.44704
+from drivelab.types import MPH_TO_MPS
 
 
 @dataclass(frozen=True)
@@ -93,7 +92,7 @@ class Vehicle:
             steering = s.steering + min(max(steering - s.steering, -dmax), dmax)
         v_top = c.top_speed_mps
         accel = throttle * c.max_accel_mps2 * max(1.0 - s.speed_mps / v_top, 0.0)
-        decel = brake * c.max_brake_mps2 + c.drag_per_m * s.speed_mps ** 2 + (c.rolling_mps2 if s.speed_mps > 0 else 0.0)
+        decel = brake * c.max_brake_mps2 + c.drag_per_m * s.speed_mps**2 + (c.rolling_mps2 if s.speed_mps > 0 else 0.0)
         speed = s.speed_mps + (accel - decel) * dt
         speed = min(max(speed, 0.0), v_top)
         v_mid = 0.5 * (s.speed_mps + speed)
@@ -122,3 +121,16 @@ class Vehicle:
         for fx, fy in ((half_l, half_w), (half_l, -half_w), (-half_l, -half_w), (-half_l, half_w)):
             out.append((s.x_m + c * fx - sn * fy, s.y_m + sn * fx + c * fy))
         return out
+
+
+class SteeringGeometry:
+    """Steering command <-> path curvature of a car (steering positive = right, as the logs; curvature 1/m, right +)."""
+
+    def __init__(self, vehicle: VehicleConfig | None = None) -> None:
+        self._car = Vehicle(vehicle)
+
+    def curvature(self, steering: float) -> float:
+        return self._car.curvature_inv_m(steering)
+
+    def steering(self, curvature_right: float) -> float:
+        return max(-1.0, min(1.0, self._car.steering_for_curvature(curvature_right)))

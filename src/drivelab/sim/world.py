@@ -14,21 +14,19 @@ import cv2
 import numpy as np
 
 from drivelab import _validate as v
+from drivelab.sim.objects import KIND_NAMES, OBJECT_KINDS, kind_index
 from drivelab.sim.track import Track
-
-#: object kinds; ``box`` shapes are rendered as shaded 3-D boxes, the rest as upright sprites
-OBJECT_KINDS = ("tree", "lamp", "parked_car", "wall", "cone", "box", "stopped_car")
-OBSTACLE_KINDS = ("cone", "box", "stopped_car")
 
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """Scenery, obstacles and appearance. Visual variations are off by default, seeded when on."""
+    """Scenery and appearance (static, cached per track). Visual variations are off by default, seeded when on.
+
+    What stands on the road is not part of the world: see :mod:`drivelab.sim.scenario`.
+    """
 
     scenery: bool = True
     scenery_spacing_m: float = 14.0  #: mean distance between roadside objects, per side
-    obstacles: int = 0  #: cones, boxes and stopped cars placed on the road (off by default)
-    obstacle_kinds: tuple[str, ...] = OBSTACLE_KINDS
     shadows: bool = False  #: objects cast long shadows across the road
     vary_lighting: bool = False  #: random brightness and sun direction
     vary_palette: bool = False  #: random road, grass and sky colours
@@ -40,12 +38,6 @@ class WorldConfig:
     def __post_init__(self) -> None:
         o = "WorldConfig"
         v.positive(o, "scenery_spacing_m", self.scenery_spacing_m)
-        if not isinstance(self.obstacles, int) or self.obstacles < 0:
-            raise ValueError(f"{o}.obstacles must be an integer >= 0, got {self.obstacles!r}")
-        for k in self.obstacle_kinds:
-            v.one_of(o, "obstacle_kinds", k, OBSTACLE_KINDS)
-        if self.obstacles and not self.obstacle_kinds:
-            raise ValueError(f"{o}.obstacle_kinds must not be empty when obstacles > 0")
         v.in_range(o, "texture_m_per_px", self.texture_m_per_px, 0.02, 1.0)
         v.in_range(o, "max_view_m", self.max_view_m, 10.0, 2000.0)
         v.in_range(o, "object_view_m", self.object_view_m, 1.0, 2000.0)
@@ -68,8 +60,14 @@ _PALETTES = (
     Palette(),
     Palette(asphalt=(70, 70, 74), grass=(104, 128, 60), shoulder=(160, 140, 100)),  # dark road, dry grass
     Palette(asphalt=(120, 118, 112), grass=(60, 105, 52), haze=(200, 200, 200), sky_zenith=(120, 140, 170)),  # overcast
-    Palette(asphalt=(105, 95, 88), grass=(180, 160, 110), shoulder=(196, 170, 120), hills_near=(150, 120, 80),
-            hills_far=(170, 150, 130), haze=(220, 205, 180)),  # desert
+    Palette(
+        asphalt=(105, 95, 88),
+        grass=(180, 160, 110),
+        shoulder=(196, 170, 120),
+        hills_near=(150, 120, 80),
+        hills_far=(170, 150, 130),
+        haze=(220, 205, 180),
+    ),  # desert
     Palette(asphalt=(85, 88, 95), grass=(50, 90, 60), hills_near=(40, 70, 50), sky_zenith=(50, 90, 170)),  # forest
 )
 
@@ -78,12 +76,12 @@ _PALETTES = (
 class WorldObjects:
     """Upright objects as arrays of length M (so that culling is vectorised)."""
 
-    kind: np.ndarray  #: (M,) indices into OBJECT_KINDS
+    kind: np.ndarray  #: (M,) indices into :data:`drivelab.sim.objects.KIND_NAMES`
     xy: np.ndarray  #: (M, 2) footprint center, world metres
     yaw: np.ndarray  #: (M,) radians
     size: np.ndarray  #: (M, 3) length, width, height in metres (trees: canopy radius in width)
     color: np.ndarray  #: (M, 3) RGB
-    obstacle: np.ndarray  #: (M,) bool: placed on the road
+    obstacle: np.ndarray  #: (M,) bool: placed on the road (a scenario's obstacle)
 
     @classmethod
     def empty(cls) -> WorldObjects:
@@ -95,11 +93,28 @@ class WorldObjects:
     def footprint_half_extents(self) -> np.ndarray:
         """(M, 2) half length and half width of each collision footprint (trees: the trunk)."""
         half = self.size[:, :2] / 2
-        tree = self.kind == OBJECT_KINDS.index("tree")
-        half[tree] = 0.25
-        lamp = self.kind == OBJECT_KINDS.index("lamp")
-        half[lamp] = 0.12
+        for i, name in enumerate(KIND_NAMES):
+            fixed = OBJECT_KINDS[name].collision_half_m
+            if fixed is not None:
+                half[self.kind == i] = fixed
         return half
+
+    @classmethod
+    def from_records(
+        cls, records: list[tuple[str, np.ndarray, float, tuple[float, float, float], tuple[int, int, int], bool]]
+    ) -> WorldObjects:
+        """From (kind name, xy, yaw, size, RGB, on road) tuples."""
+        if not records:
+            return cls.empty()
+        kinds, xys, yaws, sizes, colors, obst = zip(*records, strict=False)
+        return cls(
+            np.array([kind_index(k) for k in kinds]),
+            np.array(xys, float).reshape(-1, 2),
+            np.array(yaws, float),
+            np.array(sizes, float),
+            np.array(colors, np.uint8),
+            np.array(obst, bool),
+        )
 
 
 @dataclass
@@ -146,11 +161,23 @@ def build_world(track: Track, config: WorldConfig | None = None) -> World:
         pyramid.append(cv2.pyrDown(pyramid[-1]))
     pano, max_el = _panorama(palette, rng, brightness)
     objects.color = np.clip(objects.color.astype(np.float32) * brightness, 0, 255).astype(np.uint8)
-    return World(track=track, config=cfg, palette=palette, textures=pyramid, origin_xy=(x0, y1), m_per_px=res,
-                 panorama=pano, panorama_max_elevation_rad=max_el, objects=objects, sun_dir=sun_dir, brightness=brightness)
+    return World(
+        track=track,
+        config=cfg,
+        palette=palette,
+        textures=pyramid,
+        origin_xy=(x0, y1),
+        m_per_px=res,
+        panorama=pano,
+        panorama_max_elevation_rad=max_el,
+        objects=objects,
+        sun_dir=sun_dir,
+        brightness=brightness,
+    )
 
 
 # --- ground texture -------------------------------------------------------------------------
+
 
 def _to_px(points: np.ndarray, origin: tuple[float, float], res: float) -> np.ndarray:
     """World metres -> texture pixels, fixed point with 4 fractional bits (cv2 ``shift=4``)."""
@@ -159,7 +186,9 @@ def _to_px(points: np.ndarray, origin: tuple[float, float], res: float) -> np.nd
     return np.round(np.stack([col, row], axis=-1) * 16).astype(np.int32)
 
 
-def _ring(track: Track, inner_m: float, outer_m: float, origin: tuple[float, float], res: float, s_m: np.ndarray | None = None) -> list[np.ndarray]:
+def _ring(
+    track: Track, inner_m: float, outer_m: float, origin: tuple[float, float], res: float, s_m: np.ndarray | None = None
+) -> list[np.ndarray]:
     """Polygons of the band between two lateral offsets (whole loop, or one piece per s range)."""
     s = track.s_m if s_m is None else s_m
     a = _to_px(track.point_at(s, outer_m), origin, res)
@@ -173,7 +202,9 @@ def _fill(tex: np.ndarray, polys: list[np.ndarray], color: tuple[int, int, int])
     cv2.fillPoly(tex, polys, color, lineType=cv2.LINE_AA, shift=4)
 
 
-def _dashes(track: Track, offset_m: float, width_m: float, dash_m: float, gap_m: float, origin: tuple[float, float], res: float) -> list[np.ndarray]:
+def _dashes(
+    track: Track, offset_m: float, width_m: float, dash_m: float, gap_m: float, origin: tuple[float, float], res: float
+) -> list[np.ndarray]:
     period = dash_m + gap_m
     polys = []
     for start in np.arange(0.0, track.length_m - period + 1e-6, period):
@@ -182,7 +213,9 @@ def _dashes(track: Track, offset_m: float, width_m: float, dash_m: float, gap_m:
     return polys
 
 
-def _ground_texture(track: Track, pal: Palette, origin: tuple[float, float], res: float, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+def _ground_texture(
+    track: Track, pal: Palette, origin: tuple[float, float], res: float, size: tuple[int, int], rng: np.random.Generator
+) -> np.ndarray:
     width, height = size
     # grass: low-frequency blotches times the palette colour
     low = rng.random((height // 96 + 3, width // 96 + 3)).astype(np.float32)
@@ -232,20 +265,27 @@ def _cast_shadows(tex: np.ndarray, objects: WorldObjects, sun_dir: np.ndarray, o
     stretch = 1.0 / math.tan(math.asin(sun_dir[2]))  # shadow length per metre of height
     mask = np.zeros(tex.shape[:2], np.uint8)
     perp = np.array([-away[1], away[0]])
-    for k, xy, size in zip(objects.kind, objects.xy, objects.size):
-        name = OBJECT_KINDS[k]
+    for k, xy, size in zip(objects.kind, objects.xy, objects.size, strict=False):
+        shape = OBJECT_KINDS[KIND_NAMES[k]].shape
         h = size[2]
-        if name == "tree":
+        if shape == "tree":
             r = size[1]
             center = xy + away * (h - r) * stretch
             axes = np.array([r * max(stretch, 1.0), r]) / res
             ang = -math.degrees(math.atan2(away[1], away[0]))
             c = _to_px(center, origin, res) / 16
             cv2.ellipse(mask, (int(c[0]), int(c[1])), (int(axes[0]), int(axes[1])), ang, 0, 360, 255, -1, cv2.LINE_AA)
-            trunk = np.array([xy - perp * 0.2, xy + perp * 0.2, xy + perp * 0.2 + away * (h - 2 * r) * stretch, xy - perp * 0.2 + away * (h - 2 * r) * stretch])
+            trunk = np.array(
+                [
+                    xy - perp * 0.2,
+                    xy + perp * 0.2,
+                    xy + perp * 0.2 + away * (h - 2 * r) * stretch,
+                    xy - perp * 0.2 + away * (h - 2 * r) * stretch,
+                ]
+            )
             cv2.fillPoly(mask, [_to_px(trunk, origin, res)], 255, cv2.LINE_AA, shift=4)
         else:
-            half_w = max(size[0], size[1]) / 2 if name != "lamp" else 0.12
+            half_w = max(size[0], size[1]) / 2 if shape != "pole" else 0.12
             tip = away * h * stretch
             poly = np.array([xy - perp * half_w, xy + perp * half_w, xy + perp * half_w + tip, xy - perp * half_w + tip])
             cv2.fillPoly(mask, [_to_px(poly, origin, res)], 255, cv2.LINE_AA, shift=4)
@@ -261,12 +301,13 @@ def _cast_shadows(tex: np.ndarray, objects: WorldObjects, sun_dir: np.ndarray, o
 
 # --- sky -----------------------------------------------------------------------------------
 
+
 def _panorama(pal: Palette, rng: np.random.Generator, brightness: float) -> tuple[np.ndarray, float]:
     """Sky gradient, clouds and two ridges of hills over 360° of azimuth, 0..45° of elevation."""
     wp, hp, max_el = 2048, 256, math.radians(45.0)
     el = np.linspace(max_el, 0.0, hp)[:, None, None]
     t = np.sqrt(el / max_el)
-    sky = (np.array(pal.haze, np.float32) * (1 - t) + np.array(pal.sky_zenith, np.float32) * t)
+    sky = np.array(pal.haze, np.float32) * (1 - t) + np.array(pal.sky_zenith, np.float32) * t
     pano = np.broadcast_to(sky, (hp, wp, 3)).copy()
     for _ in range(int(rng.integers(4, 12))):  # clouds
         cx, cy = rng.uniform(0, wp), rng.uniform(0.1 * hp, 0.7 * hp)
@@ -293,13 +334,21 @@ def _panorama(pal: Palette, rng: np.random.Generator, brightness: float) -> tupl
 
 # --- objects ---------------------------------------------------------------------------------
 
+
 def _place_objects(track: Track, cfg: WorldConfig, rng: np.random.Generator) -> WorldObjects:
     kinds, xys, yaws, sizes, colors, obst = [], [], [], [], [], []
     half = track.road_half_width_m + track.config.shoulder_width_m
     car_colors = [(180, 30, 30), (30, 60, 160), (220, 220, 220), (40, 40, 45), (200, 170, 40), (60, 130, 80)]
 
-    def add(kind: str, xy: np.ndarray, yaw: float, size: tuple[float, float, float], color: tuple[int, int, int], on_road: bool = False) -> None:
-        kinds.append(OBJECT_KINDS.index(kind)); xys.append(xy); yaws.append(yaw); sizes.append(size); colors.append(color); obst.append(on_road)
+    def add(
+        kind: str, xy: np.ndarray, yaw: float, size: tuple[float, float, float], color: tuple[int, int, int], on_road: bool = False
+    ) -> None:
+        kinds.append(kind_index(kind))
+        xys.append(xy)
+        yaws.append(yaw)
+        sizes.append(size)
+        colors.append(color)
+        obst.append(on_road)
 
     if cfg.scenery:
         for side in (-1.0, 1.0):
@@ -311,9 +360,17 @@ def _place_objects(track: Track, cfg: WorldConfig, rng: np.random.Generator) -> 
                     off = half + rng.uniform(3.0, 18.0)
                     r = rng.uniform(1.2, 2.6)
                     g = rng.uniform(0.7, 1.1)
-                    add("tree", track.point_at(s, side * off)[0], 0.0, (2 * r, r, rng.uniform(4.0, 8.0)), (int(50 * g), int(110 * g), int(45 * g)))
+                    add(
+                        "tree",
+                        track.point_at(s, side * off)[0],
+                        0.0,
+                        (2 * r, r, rng.uniform(4.0, 8.0)),
+                        (int(50 * g), int(110 * g), int(45 * g)),
+                    )
                 elif u < 0.65:
-                    add("lamp", track.point_at(s, side * (half + 1.2))[0], h - side * math.pi / 2, (0.2, 0.2, 6.0), (150, 150, 155))  # arm over the road
+                    add(
+                        "lamp", track.point_at(s, side * (half + 1.2))[0], h - side * math.pi / 2, (0.2, 0.2, 6.0), (150, 150, 155)
+                    )  # arm over the road
                 elif u < 0.82:
                     off = half + rng.uniform(2.5, 5.0)
                     c = car_colors[int(rng.integers(len(car_colors)))]
@@ -322,23 +379,20 @@ def _place_objects(track: Track, cfg: WorldConfig, rng: np.random.Generator) -> 
                     off = half + rng.uniform(2.0, 8.0)
                     for k in range(int(rng.integers(2, 6))):  # a wall as straight 6 m segments
                         ss = s + 6.0 * k
-                        add("wall", track.point_at(ss + 3.0, side * off)[0], float(track.heading_at(ss + 3.0)), (6.0, 0.4, 1.3), (175, 170, 160))
+                        add(
+                            "wall",
+                            track.point_at(ss + 3.0, side * off)[0],
+                            float(track.heading_at(ss + 3.0)),
+                            (6.0, 0.4, 1.3),
+                            (175, 170, 160),
+                        )
                     s += 12.0
                 s += rng.exponential(cfg.scenery_spacing_m) + 2.0
-    for _ in range(cfg.obstacles):
-        s = rng.uniform(60.0, track.length_m - 20.0)
-        kind = cfg.obstacle_kinds[int(rng.integers(len(cfg.obstacle_kinds)))]
-        off = track.lane_offset_m + rng.uniform(-0.8, 0.8)
-        h = float(track.heading_at(s))
-        if kind == "cone":
-            add(kind, track.point_at(s, off)[0], 0.0, (0.4, 0.4, 0.7), (250, 120, 20), True)
-        elif kind == "box":
-            add(kind, track.point_at(s, off)[0], h + rng.uniform(-0.5, 0.5), (1.0, 1.0, 0.9), (150, 110, 60), True)
-        else:
-            add(kind, track.point_at(s, track.lane_offset_m)[0], h, (4.4, 1.8, 1.5), car_colors[int(rng.integers(len(car_colors)))], True)
     if not kinds:
         return WorldObjects.empty()
-    objs = WorldObjects(np.array(kinds), np.array(xys, float), np.array(yaws, float), np.array(sizes, float), np.array(colors, np.uint8), np.array(obst))
+    objs = WorldObjects(
+        np.array(kinds), np.array(xys, float), np.array(yaws, float), np.array(sizes, float), np.array(colors, np.uint8), np.array(obst)
+    )
     # drop roadside objects that landed on another stretch of the road (the loop passes nearby)
     p = track.project(objs.xy)
     reach = np.hypot(*objs.footprint_half_extents().T)

@@ -1,0 +1,58 @@
+"""AGV behaviour on obstacles: pilots over held-out tracks × the named scenarios, with the warning's figures.
+
+    python benchmarks/agv.py [--tracks 10020-10039] [--seeds 20000] [--scenarios all] [--pilots expert-avoid expert]
+                             [--warning-model DIR] [--json out.json]
+
+Scenario seeds 20000+ are held out and named by no test. Prints the usual table and the AGV
+table (route completion, driving score, collisions per km by kind, stops, return to the lane,
+warning lead time, missed obstacles, false warnings per km) and the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from drivelab.cli.common import seed_range, track_range
+from drivelab.driving.agv import SCENARIO_RULE, agv_table, evaluate_scenarios, write_agv_json
+from drivelab.driving.evaluate import table
+from drivelab.driving.pilots import pilot_spec
+from drivelab.sim.scenario import NAMED_SCENARIOS
+from drivelab.sim.simulator import SimConfig
+from drivelab.sim.world import WorldConfig
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tracks", type=track_range, default=track_range("10020-10039"))
+    ap.add_argument("--seeds", type=seed_range, default=seed_range("20000"))
+    ap.add_argument("--scenarios", default="all", help="comma-separated names or 'all'")
+    ap.add_argument("--pilots", nargs="+", default=["expert-avoid", "expert"])
+    ap.add_argument("--warning-model", type=Path, default=None, help="an obstacle perception model: the warning runs on the camera")
+    ap.add_argument("--no-scenery", action="store_true")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    names = list(NAMED_SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
+    cfg = SimConfig(world=WorldConfig(scenery=not args.no_scenery))
+    estimator = None
+    if args.warning_model is not None:
+        from drivelab.agv.perception import PerceptionEstimator
+
+        folder = args.warning_model
+        estimator = lambda: PerceptionEstimator(folder)  # noqa: E731
+    t0 = time.monotonic()
+    evals = evaluate_scenarios([pilot_spec(p) for p in args.pilots], args.tracks, names, args.seeds, cfg, estimator=estimator)
+    wall = time.monotonic() - t0
+    print(table([e.evaluation(SCENARIO_RULE) for e in evals]))
+    print()
+    print(agv_table(evals))
+    runs = len(args.tracks) * len(names) * len(args.seeds)
+    warn = "camera model " + str(args.warning_model) if args.warning_model else "ground truth"
+    print(f"\n{runs} scenario runs per pilot, warning from {warn}; wall time {wall:.0f} s")
+    if args.json:
+        write_agv_json(evals, args.json)
+
+
+if __name__ == "__main__":
+    main()

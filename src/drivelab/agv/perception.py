@@ -1,0 +1,241 @@
+"""Obstacle perception from the center camera: is an obstacle on the car's lane ahead, and how far?
+
+A small CNN (:class:`ObstacleNet`, four strided convolutions and two heads) looks at the center
+frame downscaled to 80×160 and outputs an in-path logit and the distance from the front bumper
+(metres / ``RANGE_M``). It is trained on frames the simulator labels itself — the same ground
+truth the recorder writes to ``obstacles.csv`` (:func:`drivelab.sim.avoidance.nearest_in_path`)
+— collected from the avoiding expert's drives over training tracks and scenario seeds, with
+steering noise so that the car is not always centred. :class:`PerceptionEstimator` is the
+:class:`drivelab.driving.agv.ObstacleEstimator` the warning logic runs on.
+
+A model folder holds ``model.safetensors`` and ``model.json`` (architecture, input size,
+range, threshold, training settings): loading never executes code from it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from drivelab.driving.agv import ObstacleEstimate
+from drivelab.driving.loop import BasePart, Step, drive
+from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.errors import FileFormatError, MissingFileError
+from drivelab.sim.avoidance import nearest_in_path
+from drivelab.sim.expert import ExpertConfig
+from drivelab.sim.scenario import ScenarioConfig
+from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.types import Observation
+
+ARCHITECTURE = "obstacle-net-v1"
+INPUT_HW = (80, 160)
+RANGE_M = 40.0  #: farther than this counts as "no obstacle in the path"
+MODEL_FILE, CARD_FILE = "model.safetensors", "model.json"
+
+
+class ObstacleNet(nn.Module):
+    """uint8-range RGB (N, 3, 80, 160) -> (N, 2): in-path logit, distance / RANGE_M."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        ch = (3, 16, 32, 48, 64)
+        layers: list[nn.Module] = []
+        for a, b in zip(ch[:-1], ch[1:], strict=True):
+            layers += [nn.Conv2d(a, b, 3, stride=2, padding=1), nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
+        self.features = nn.Sequential(*layers)  # -> (64, 5, 10)
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(64 * 5 * 10, 64), nn.ReLU(inplace=True), nn.Linear(64, 2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(x / 127.5 - 1.0))
+
+
+def preprocess(frame: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 -> (3, 80, 160) uint8."""
+    return cv2.resize(frame, (INPUT_HW[1], INPUT_HW[0]), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
+
+
+class _Collect(BasePart):
+    def __init__(self, every: int) -> None:
+        self.every, self.x, self.y = every, [], []
+
+    def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
+        return ("center",) if index % self.every == 0 else ()
+
+    def on_step(self, step: Step) -> None:
+        if step.index % self.every:
+            return
+        sim, gt = step.sim, step.gt
+        o = nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle, max_distance_m=RANGE_M) if sim.scenario.obstacles else None
+        self.x.append(preprocess(step.observation.frame("center")))
+        self.y.append((0.0, 1.0) if o is None else (1.0, max(o.distance_m, 0.0) / RANGE_M))
+
+
+def collect(
+    tracks: Sequence[int],
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    sim_config: SimConfig | None = None,
+    every: int = 6,
+    noise_std: float = 0.05,
+    speed_mph: float = 9.0,
+    progress: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 2) float32 labels."""
+    from tqdm import tqdm
+
+    part = _Collect(every)
+    bar = tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc="collecting", disable=not progress)
+    for t in tracks:
+        sim = Simulator(t, sim_config)
+        for name in scenarios:
+            for seed in seeds:
+                sc = ScenarioConfig(name, seed).build(sim.track)
+                route = sc.route_m or sim.track.length_m
+                pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
+                drive(sim, pilot, laps=None, max_seconds=route / 4.0 + 5.0, parts=[part], scenario=sc, progress=False)
+                bar.update(1)
+    bar.close()
+    return np.stack(part.x), np.asarray(part.y, np.float32)
+
+
+@dataclass(frozen=True)
+class PerceptionCard:
+    architecture: str = ARCHITECTURE
+    input_hw: tuple[int, int] = INPUT_HW
+    range_m: float = RANGE_M
+    threshold: float = 0.5
+    train_tracks: tuple[int, ...] = ()
+    train_scenarios: tuple[str, ...] = ()
+    train_seeds: tuple[int, ...] = ()
+    samples: int = 0
+    epochs: int = 0
+    seconds: float = 0.0
+    val_accuracy: float = 0.0
+    val_distance_mae_m: float = 0.0
+
+
+def train(
+    x: np.ndarray,
+    y: np.ndarray,
+    epochs: int = 6,
+    batch: int = 64,
+    lr: float = 2e-3,
+    seed: int = 0,
+    max_seconds: float = 240.0,
+    progress: bool = True,
+) -> tuple[ObstacleNet, dict[str, float]]:
+    """Fit an :class:`ObstacleNet` (BCE on in-path + smooth L1 on distance for in-path samples); 10 % held out for the figures."""
+    from tqdm import tqdm
+
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    n = len(x)
+    order = torch.randperm(n, generator=g).numpy()
+    n_val = max(n // 10, 1)
+    val, tr = order[:n_val], order[n_val:]
+    net = ObstacleNet()
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    t0 = time.monotonic()
+    steps = epochs * math.ceil(len(tr) / batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps)
+    bar = tqdm(total=steps, unit="step", desc="training", disable=not progress)
+    done = 0
+    for _ in range(epochs):
+        net.train()
+        perm = tr[torch.randperm(len(tr), generator=g).numpy()]
+        for i in range(0, len(perm), batch):
+            idx = perm[i : i + batch]
+            xb = xt[idx].float()
+            if torch.rand(1, generator=g).item() < 0.5:  # brightness jitter
+                xb = (xb * (0.7 + 0.6 * torch.rand(len(idx), 1, 1, 1, generator=g))).clamp(0, 255)
+            yb = yt[idx]
+            out = net(xb)
+            loss = nn.functional.binary_cross_entropy_with_logits(out[:, 0], yb[:, 0])
+            m = yb[:, 0] > 0.5
+            if m.any():
+                loss = loss + 4.0 * nn.functional.smooth_l1_loss(out[m, 1], yb[m, 1], beta=0.05)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            done += 1
+            bar.update(1)
+            if time.monotonic() - t0 > max_seconds:
+                break
+        if time.monotonic() - t0 > max_seconds:
+            break
+    bar.close()
+    net.eval()
+    with torch.no_grad():
+        out = torch.cat([net(xt[val[i : i + 256]].float()) for i in range(0, len(val), 256)])
+    yv = yt[val]
+    acc = float(((out[:, 0] > 0) == (yv[:, 0] > 0.5)).float().mean())
+    m = yv[:, 0] > 0.5
+    mae = float((out[m, 1] - yv[m, 1]).abs().mean() * RANGE_M) if m.any() else 0.0
+    return net, {"val_accuracy": acc, "val_distance_mae_m": mae, "seconds": time.monotonic() - t0, "steps": done}
+
+
+def save(net: ObstacleNet, card: PerceptionCard, folder: str | os.PathLike[str]) -> None:
+    from safetensors.torch import save_file
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(out / MODEL_FILE))
+    (out / CARD_FILE).write_text(json.dumps(asdict(card), indent=2))
+
+
+def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
+    """A saved perception model (safetensors weights + JSON card; no code is executed)."""
+    from safetensors.torch import load_file
+
+    p = Path(folder)
+    if not (p / MODEL_FILE).exists() or not (p / CARD_FILE).exists():
+        raise MissingFileError(p, f"not an obstacle perception model folder (expected {MODEL_FILE} and {CARD_FILE})")
+    raw = json.loads((p / CARD_FILE).read_text())
+    if raw.get("architecture") != ARCHITECTURE:
+        raise FileFormatError(p / CARD_FILE, f"architecture {raw.get('architecture')!r}; this drivelab reads {ARCHITECTURE!r}")
+    card = PerceptionCard(**{**raw, "input_hw": tuple(raw["input_hw"])})
+    for k in ("train_tracks", "train_scenarios", "train_seeds"):
+        card = PerceptionCard(**{**asdict(card), k: tuple(getattr(card, k))})
+    net = ObstacleNet()
+    net.load_state_dict(load_file(str(p / MODEL_FILE)))
+    net.eval()
+    return net, card
+
+
+class PerceptionEstimator:
+    """The camera model as the warning's estimator (center camera only, no ground truth)."""
+
+    cameras: tuple[str, ...] = ("center",)
+
+    def __init__(self, folder: str | os.PathLike[str] | None = None, net: ObstacleNet | None = None, threshold: float = 0.5) -> None:
+        if net is None:
+            if folder is None:
+                raise ValueError("give a model folder or a network")
+            net, card = load(folder)
+            threshold = card.threshold
+        self.net, self.threshold = net, threshold
+        torch.set_num_threads(1)
+
+    def reset(self) -> None:
+        pass
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate:
+        x = torch.from_numpy(preprocess(observation.frame("center"))[None]).float()
+        with torch.no_grad():
+            out = self.net(x)[0]
+        p = float(torch.sigmoid(out[0]))
+        if p < self.threshold:
+            return ObstacleEstimate(False, math.inf, p)
+        return ObstacleEstimate(True, max(float(out[1]) * RANGE_M, 0.0), p)

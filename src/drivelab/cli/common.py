@@ -1,0 +1,82 @@
+"""Argument helpers shared by the stage modules of the command line."""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from drivelab.sim.simulator import SimConfig
+
+
+def track_range(text: str) -> list[int]:
+    """'3', '10000-10019' or '1,2,5-7' -> a list of track seeds."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = part.split("-", 1)
+                lo, hi = int(a), int(b)
+                if hi < lo:
+                    raise ValueError
+                out.extend(range(lo, hi + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected track seeds like '3', '10000-10019' or '1,2,5-7', got {text!r}") from None
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"track seeds must be integers >= 0, got {text!r}")
+    return out
+
+
+def seed_range(text: str) -> list[int]:
+    """Scenario seeds, as track seeds: '10000-10004' or '1,2,5-7' (0-9999 training, >= 10000 held out)."""
+    try:
+        return track_range(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected scenario seeds (integers >= 0; 0-9999 training, >= 10000 held out) like '3', '10000-10004' or '1,2,5-7', "
+            f"got {text!r}"
+        ) from None
+
+
+def add_world_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("world and scenario")
+    g.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
+    g.add_argument("--obstacles", type=int, default=0, help="cones, boxes and stopped cars at random places in the lane (default 0)")
+    g.add_argument("--scenario-seed", type=int, default=0, help="seed of the obstacles' placement (with the track seed)")
+    g.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME",
+        help="a named obstacle scenario (lane_box, lane_cones, stopped_car, lane_blocked, road_blocked, shoulder, slow_vehicle; "
+        "evaluate also takes 'all')",
+    )
+    g.add_argument("--shadows", action="store_true", help="objects cast long shadows across the road")
+    g.add_argument("--vary-lighting", action="store_true", help="seeded random brightness and sun direction")
+    g.add_argument("--vary-palette", action="store_true", help="seeded random road, grass and sky colours")
+    g.add_argument("--layout", choices=("two_way", "single"), default="two_way", help="two-way road (default) or one wide lane")
+
+
+def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
+    from drivelab.sim.scenario import ScenarioConfig
+    from drivelab.sim.simulator import SimConfig
+    from drivelab.sim.track import TrackConfig
+    from drivelab.sim.world import WorldConfig
+
+    track = TrackConfig(layout=args.layout, lane_width_m=7.4 if args.layout == "single" else 3.7)
+    world = WorldConfig(scenery=not args.no_scenery, shadows=args.shadows, vary_lighting=args.vary_lighting, vary_palette=args.vary_palette)
+    name = getattr(args, "scenario", None)
+    if name is not None and name != "all":
+        scenario = ScenarioConfig(name, seed=args.scenario_seed)
+    elif args.obstacles:
+        scenario = ScenarioConfig("random", seed=args.scenario_seed, obstacles=args.obstacles)
+    else:
+        scenario = ScenarioConfig()
+    return SimConfig(track=track, world=world, scenario=scenario)
+
+
+def add_pilot_options(p: argparse.ArgumentParser, speed_help: str = "set speed in mph (default 9, as drive.py)") -> None:
+    p.add_argument("--speed", type=float, default=9.0, help=speed_help)
+    p.add_argument("--backend", choices=("auto", "onnx", "torch"), default="auto", help="inference engine of model pilots")

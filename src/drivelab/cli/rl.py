@@ -1,0 +1,77 @@
+"""``drivelab rl ...``: deep reinforcement learning (``rl train``, ``rl agents``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "rl",
+        help="deep reinforcement learning: train agents on LaneFollow-v0",
+        description="Deep reinforcement learning (the paper's §5-6). Evaluate a run with drivelab evaluate RUN_DIR.",
+    )
+    rl = p.add_subparsers(dest="rl_command", required=True, metavar="RL_COMMAND")
+
+    t = rl.add_parser("train", help="train an agent into a run folder (checkpoints, learning curve, --resume)")
+    t.add_argument("--agent", required=True, help="qlearning, dqn-waypoints, dqn-flatten, dqn-cnn, dqn-pre-cnn or sac (drivelab rl agents)")
+    t.add_argument("--steps", type=int, default=None, help="total env steps of the run (default: the agent's)")
+    t.add_argument("--envs", type=int, default=2, help="parallel envs in subprocesses (default 2, one per core)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, type=Path, help="the run folder")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--env", default=None, help="a gymnasium id instead of drivelab/LaneFollow-v0 (e.g. CarRacing-v3, discrete for DQN)")
+    t.add_argument("--pretrained", default=None, help="dqn-pre-cnn: a model folder from drivelab train")
+    t.add_argument("--fine-tune", action="store_true", help="dqn-pre-cnn: train the PilotNet trunk too (default: frozen)")
+    t.add_argument("--buffer", type=int, default=None, help="replay capacity in transitions (default: the agent's)")
+    t.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints (default 10000)")
+    t.add_argument("--no-replay", action="store_true", help="do not save the replay buffer with checkpoints (resume refills it)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--stop-after", type=int, default=None, help="stop (checkpointed, resumable with --resume) at this many env steps")
+    t.add_argument("--threads", type=int, default=1, help="torch threads of the learner (default 1: fastest for these networks)")
+    t.set_defaults(handler=_train)
+
+    a = rl.add_parser("agents", help="list the agents")
+    a.set_defaults(handler=_agents)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from drivelab.rl.agents import agent_spec
+    from drivelab.rl.train import TrainOptions, train
+
+    agent_spec(args.agent)  # a bad name fails before anything is built
+    state = train(
+        TrainOptions(
+            agent=args.agent,
+            out=args.out,
+            steps=args.steps,
+            n_envs=args.envs,
+            seed=args.seed,
+            resume=args.resume,
+            env_id=args.env,
+            pretrained=args.pretrained,
+            freeze=not args.fine_tune,
+            buffer_size=args.buffer,
+            checkpoint_every=args.checkpoint_every,
+            save_replay=not args.no_replay,
+            progress=not args.no_progress,
+            stop_after=args.stop_after,
+            torch_threads=args.threads,
+        )
+    )
+    wall = state["wall_s"]
+    print(
+        f"{args.out}: {state['num_timesteps']:,} env steps, {state['episodes']} episodes, {wall / 60:.1f} min "
+        f"({state['num_timesteps'] / max(wall, 1e-9):.0f} steps/s, learner {state['learner_s'] / max(wall, 1e-9):.0%} of the time); "
+        f"curve in {args.out / 'learning_curve.png'}"
+    )
+    return 0
+
+
+def _agents(args: argparse.Namespace) -> int:
+    from drivelab.rl.agents import AGENTS
+
+    for a in AGENTS.values():
+        print(f"{a.name:14s} {a.default_steps:>8,} steps  {a.description}")
+    return 0

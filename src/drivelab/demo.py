@@ -1,0 +1,228 @@
+"""The learn-to-drive demo: record → analyse → train → evaluate on held-out tracks → report.html."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from drivelab.data.augment import AugmentConfig
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    train_tracks: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+    seconds_per_track: float = 60.0
+    noise_std: float = 0.1
+    record_speed_mph: float = 20.0
+    epochs: int = 8
+    patience: int = 3
+    eval_tracks: tuple[int, ...] = tuple(range(10000, 10020))
+    eval_laps: int = 1
+    eval_max_seconds: float | None = None
+    drive_speed_mph: float = 9.0
+    video_seconds: float | None = None  #: None: a whole lap
+    jobs: int = 2
+    seed: int = 0
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    @classmethod
+    def quick(cls, seed: int = 0) -> DemoConfig:
+        return cls(
+            train_tracks=(0, 1, 2, 3),
+            seconds_per_track=40.0,
+            epochs=4,
+            patience=2,
+            eval_tracks=(10000, 10001),
+            eval_max_seconds=60.0,
+            video_seconds=20.0,
+            seed=seed,
+        )
+
+    @classmethod
+    def tiny(cls) -> DemoConfig:
+        """For the test suite: every stage runs, in seconds."""
+        return cls(
+            train_tracks=(0,),
+            seconds_per_track=6.0,
+            epochs=1,
+            patience=1,
+            eval_tracks=(10000,),
+            eval_max_seconds=6.0,
+            video_seconds=2.0,
+            jobs=1,
+        )
+
+
+def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bool = True, log=print) -> Path:  # noqa: ANN001
+    from drivelab.cloning.pilot import ModelPilot
+    from drivelab.cloning.train import TrainConfig, train
+    from drivelab.data.analysis import analyze
+    from drivelab.driving import (
+        ExpertLabelPart,
+        PilotOptions,
+        VideoPart,
+        drive,
+        evaluate,
+        pilot_spec,
+        plot_trajectory,
+        record,
+        table,
+        write_json,
+    )
+    from drivelab.sim.simulator import Simulator
+
+    cfg = config or DemoConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+    for sub in ("data", "model", "analysis", "evaluation"):  # the demo's own folders start fresh
+        shutil.rmtree(out / sub, ignore_errors=True)
+
+    t = time.perf_counter()
+    log(f"[1/5] recording the expert (steering noise {cfg.noise_std}) on training tracks {list(cfg.train_tracks)}")
+    rec = record(
+        out / "data",
+        list(cfg.train_tracks),
+        laps=None,
+        seconds=cfg.seconds_per_track,
+        noise_std=cfg.noise_std,
+        speed_mph=cfg.record_speed_mph,
+        seed=cfg.seed,
+        progress=progress,
+    )
+    times["record"] = time.perf_counter() - t
+    log(f"      {rec['rows']} rows, {rec['realtime_factor']:.1f}x real time")
+
+    t = time.perf_counter()
+    log("[2/5] analysing the recording")
+    stats, figs = analyze([out / "data"], out / "analysis", balance=None, seed=cfg.seed)
+    times["analyze"] = time.perf_counter() - t
+    log(stats.table())
+
+    t = time.perf_counter()
+    log(f"[3/5] training PilotNet for up to {cfg.epochs} epochs")
+    tcfg = TrainConfig(epochs=cfg.epochs, patience=cfg.patience, seed=cfg.seed, augment=cfg.augment)
+    res = train([out / "data"], out / "model", tcfg, progress=progress, log_fn=lambda m: log("      " + m))
+    times["train"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    log(f"[4/5] evaluating on held-out tracks {cfg.eval_tracks[0]}..{cfg.eval_tracks[-1]} at {cfg.drive_speed_mph} mph")
+    options = PilotOptions(speed_mph=cfg.drive_speed_mph)
+    evals = evaluate(
+        [pilot_spec(out / "model", options), pilot_spec("expert", options)],
+        list(cfg.eval_tracks),
+        cfg.eval_laps,
+        max_seconds=cfg.eval_max_seconds,
+        progress=progress,
+        jobs=cfg.jobs,
+    )
+    (out / "evaluation").mkdir(parents=True, exist_ok=True)
+    for model_run, expert_run in zip(evals[0].results, evals[1].results, strict=False):
+        plot_trajectory([model_run, expert_run], out / "evaluation" / f"trajectory_track{model_run.track}.png")
+    write_json(evals, out / "evaluation" / "evaluation.json")
+    times["evaluate"] = time.perf_counter() - t
+    log(table(evals))
+
+    t = time.perf_counter()
+    log("[5/5] filming an autonomous lap")
+    track = cfg.eval_tracks[0]
+    video = out / "autonomous_lap.mp4"
+    pilot = ModelPilot.load(out / "model", speed_mph=cfg.drive_speed_mph)
+    vres = drive(
+        Simulator(track), pilot, laps=1, max_seconds=cfg.video_seconds, parts=[ExpertLabelPart(), VideoPart(video)], progress=progress
+    )
+    times["video"] = time.perf_counter() - t
+
+    report = out / "report.html"
+    _write_report(report, cfg, rec, stats, figs, res, evals, vres, video.name, times)
+    (out / "demo.json").write_text(
+        json.dumps(
+            {"config": asdict(cfg), "times_s": times, "rows": rec["rows"], "evaluation": [e.to_json() for e in evals]},
+            indent=2,
+            default=str,
+        )
+    )
+    log(f"done in {sum(times.values()):.0f} s: {report}")
+    return report
+
+
+def _img(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _write_report(path: Path, cfg: DemoConfig, rec: dict, stats, figs: list[Path], res, evals, vres, video: str, times: dict) -> None:  # noqa: ANN001
+    model, expert = evals[0], evals[1] if len(evals) > 1 else None
+    o = model.overall()
+    rows = []
+    for i, r in enumerate(model.results):
+        e = expert.results[i] if expert else None
+        cells = [
+            str(r.track),
+            f"{r.autonomy_pct:.2f}",
+            str(r.interventions),
+            str(r.clean_laps),
+            f"{r.rmse_offset_m:.3f}",
+            f"{r.max_abs_offset_m:.3f}",
+            f"{r.mean_speed_mph:.1f}",
+        ]
+        if e is not None:
+            cells += [f"{e.autonomy_pct:.2f}", str(e.interventions), f"{e.rmse_offset_m:.3f}", f"{e.max_abs_offset_m:.3f}"]
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    foot = [
+        f"<b>all {o['tracks']}</b>",
+        f"<b>{o['mean_track_autonomy_pct']:.2f}</b>",
+        str(o["interventions"]),
+        str(o["clean_laps"]),
+        f"{o['lateral_rmse_m']:.3f}",
+        f"{o['max_abs_offset_m']:.3f}",
+        f"{o['mean_speed_mph']:.1f}",
+    ]
+    if expert:
+        eo = expert.overall()
+        foot += [
+            f"{eo['mean_track_autonomy_pct']:.2f}",
+            str(eo["interventions"]),
+            f"{eo['lateral_rmse_m']:.3f}",
+            f"{eo['max_abs_offset_m']:.3f}",
+        ]
+    head = ["track", "autonomy %", "interventions", "clean laps", "lateral RMSE m", "max |d| m", "mph"]
+    if expert:
+        head += ["expert autonomy %", "expert interv.", "expert RMSE m", "expert max |d| m"]
+    trajectories = sorted((path.parent / "evaluation").glob("trajectory_track*.png"), key=lambda p: int(p.stem.split("track")[1]))
+    val_best = min(res.val_mse) if res.val_mse else float("nan")
+    stopped = ", stopped early" if res.stopped_early else ""
+    doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>drivelab demo report</title>
+<style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}
+table{{border-collapse:collapse;font-size:14px}}td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}
+th{{background:#f3f3f3}}img{{max-width:100%}}.grid img{{width:32%;margin:0.3%}}pre{{background:#f6f6f6;padding:8px}}</style></head><body>
+<h1>drivelab: a car that learned to drive</h1>
+<p>An expert drove {len(cfg.train_tracks)} training tracks ({rec["rows"]} rows recorded from three cameras at 30 fps, steering
+noise σ = {cfg.noise_std} so that the recording contains recoveries). PilotNet ({res.model_dir.name}, 252,219 parameters) learned to
+steer from the center camera, side cameras and flat-ground viewpoint shifts, and then drove <b>{len(cfg.eval_tracks)} tracks it had
+never seen</b> (seeds ≥ 10000) at {cfg.drive_speed_mph} mph.</p>
+<h2>Result: autonomy {o["mean_track_autonomy_pct"]:.2f} % (mean over tracks),
+{o["interventions"]} interventions in {o["elapsed_s"]:.0f} s</h2>
+<p>NVIDIA's metric: an intervention whenever the car is more than 1 m from the lane center, leaves the road or collides; each
+costs 6 s; autonomy = (1 − interventions · 6 s / elapsed s) · 100.</p>
+<table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(rows)}<tr>{"".join(f"<td>{c}</td>" for c in foot)}</tr></table>
+<h2>An autonomous lap</h2>
+<video src="{video}" controls muted loop width="960"></video>
+<p>Top: left, center and right cameras (only the center one drives). Bottom: top-down view, track map, the model's steering
+(yellow) beside the expert's (blue) for the same state. Track {vres.track}, {vres.elapsed_s:.0f} s of driving, max |d|
+{vres.max_abs_offset_m:.2f} m, no safety driver.</p>
+<h2>The data</h2><pre>{html.escape(stats.table())}</pre>
+{_img(figs[0], "steering histogram")}{_img(figs[1], "steering and speed over time")}
+<h3>Sample frames: raw, preprocessed (66×200, shown in RGB), augmented</h3>{_img(figs[2], "sample frames")}
+<h2>Training</h2><p>{res.epochs_done} epochs (best {res.best_epoch}, validation MSE {val_best:.5f}{stopped}),
+{res.samples_per_s:.0f} samples/s.</p>{_img(res.model_dir / "loss.png", "loss curve")}
+<h2>Trajectories on the held-out tracks</h2><p>Path coloured by distance to the lane center; red crosses mark interventions; the
+expert's path in green.</p><div class="grid">{"".join(_img(p, p.stem) for p in trajectories)}</div>
+<h2>Run</h2><pre>{html.escape(json.dumps({k: round(v, 1) for k, v in times.items()}))} seconds per stage</pre>
+</body></html>"""
+    path.write_text(doc, encoding="utf-8")

@@ -1,0 +1,594 @@
+"""Obstacles on the route: the two-stage warning, scenario metrics and the scenario evaluation.
+
+**Warning.** An :class:`ObstacleEstimator` says, from one observation, whether an obstacle is on
+the car's path and how far ahead (:class:`ObstacleEstimate`). This layer defines the interface
+and a ground-truth implementation (:class:`GroundTruthEstimator`); the camera model lives in
+``drivelab.agv`` and plugs in here. :class:`WarningLogic` turns estimates into two stages as
+real systems have (ISO 15623, AGV safety scanners): ``warning`` when the time to collision
+drops below ``ttc_warn_s`` (2.4 s) or the obstacle enters the speed-dependent warning field;
+``stop`` when it enters the protective field, the stopping distance at the current speed
+(reaction + braking) plus a margin. :class:`WarningPart` runs it in the drive loop and scores
+it against the ground truth: the lead time (ground-truth time to collision when the warning
+came), missed obstacles and false warnings.
+
+**Metrics.** :class:`ScenarioMetricsPart` watches a drive: collisions counted once per
+obstacle, stops (correct when the scenario asks for one and an obstacle blocks the lane ahead,
+unnecessary otherwise), the smallest lateral clearance while beside an obstacle, and the
+time and distance until the car is back within 0.3 m of its lane center after each pass.
+:func:`driving_score` is CARLA's: route completion × Π p_j^(n_j).
+
+**Evaluation.** :func:`evaluate_scenarios` drives every pilot over tracks × scenario seeds of
+a named scenario; :func:`agv_table` prints the figures beside the usual table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from drivelab import _validate as v
+from drivelab._draw import put_label
+from drivelab._io import atomic_write_text
+from drivelab.driving.evaluate import Evaluation, unique_names
+from drivelab.driving.interventions import InterventionRule
+from drivelab.driving.loop import BasePart, DriveResult, Step, drive
+from drivelab.driving.pilots import PilotSpec
+from drivelab.sim.avoidance import ObstacleAhead, footprint_half, nearest_in_path, obstacles_ahead
+from drivelab.sim.scenario import SCENARIO_INFO, ScenarioConfig, check_scenario_seeds, scenario_info
+from drivelab.sim.simulator import GroundTruth, SimConfig, Simulator
+from drivelab.sim.vehicle import VehicleConfig
+from drivelab.types import MPH_TO_MPS, Observation, Pilot
+
+#: CARLA leaderboard infraction coefficients (docs/agv reference): collisions by the kind of object hit
+COLLISION_PENALTY: dict[str, float] = {"stopped_car": 0.60, "parked_car": 0.60, "cone": 0.65, "box": 0.65}
+STATIC_COLLISION_PENALTY = 0.65  #: any other object (layout)
+WARN_STATES = ("clear", "warning", "stop")
+RETURN_BAND_M = 0.3  #: "back in the lane": within this of the lane center
+
+
+# --- the warning ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ObstacleEstimate:
+    """What an estimator sees: an obstacle on the car's path (or not), and how far ahead of the front bumper."""
+
+    in_path: bool
+    distance_m: float = math.inf
+    score: float = 1.0  #: the estimator's confidence that an obstacle is in the path, in [0, 1]
+
+
+class ObstacleEstimator(Protocol):
+    """Anything that estimates the nearest in-path obstacle from an observation; ``cameras``: the frames it needs."""
+
+    cameras: tuple[str, ...]
+
+    def reset(self) -> None: ...
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate: ...
+
+
+class GroundTruthEstimator:
+    """The simulator's ground truth as an estimator: the nearest obstacle on the car's lane ahead."""
+
+    cameras: tuple[str, ...] = ()
+
+    def __init__(self, max_distance_m: float = 60.0) -> None:
+        self.max_distance_m = max_distance_m
+
+    def reset(self) -> None:
+        pass
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate:
+        gt = observation.require_ground_truth("the ground-truth obstacle estimator")
+        if observation.scenario is None or not observation.scenario.obstacles:
+            return ObstacleEstimate(False)
+        o = nearest_in_path(observation.track, observation.scenario, gt, max_distance_m=self.max_distance_m)  # type: ignore[arg-type]
+        return ObstacleEstimate(False) if o is None else ObstacleEstimate(True, max(o.distance_m, 0.0))
+
+
+@dataclass(frozen=True)
+class WarningConfig:
+    """The two stages: a warning (time to collision or the warning field) and a protective stop (the protective field)."""
+
+    ttc_warn_s: float = 2.4  #: warn when the time to collision drops below this (NHTSA's pass line is 2.1 s)
+    warning_field_s: float = 1.0  #: the warning field reaches this many seconds of driving beyond the protective field ...
+    warning_field_margin_m: float = 1.0  #: ... plus this
+    reaction_s: float = 0.3  #: detection + response time in the protective field (a scanner's response time)
+    braking_mps2: float = 4.0  #: the deceleration the protective field assumes
+    protective_margin_m: float = 0.35  #: the supplement beyond the stopping distance (SICK: 0.2-0.35 m)
+    min_speed_mps: float = 0.3  #: slower than this the time to collision is not computed
+    hold_s: float = 0.3  #: a state is left only after the estimate has allowed it for this long (no flicker)
+
+    def __post_init__(self) -> None:
+        o = "WarningConfig"
+        for f in ("ttc_warn_s", "reaction_s", "braking_mps2", "min_speed_mps"):
+            v.positive(o, f, getattr(self, f))
+        for f in ("warning_field_s", "warning_field_margin_m", "protective_margin_m", "hold_s"):
+            v.non_negative(o, f, getattr(self, f))
+
+    def protective_field_m(self, speed_mps: float) -> float:
+        """Stopping distance at ``speed_mps`` (reaction + braking) plus the margin."""
+        return speed_mps * self.reaction_s + speed_mps**2 / (2 * self.braking_mps2) + self.protective_margin_m
+
+    def warning_field_m(self, speed_mps: float) -> float:
+        return self.protective_field_m(speed_mps) + speed_mps * self.warning_field_s + self.warning_field_margin_m
+
+
+class WarningLogic:
+    """Estimates -> ``clear`` / ``warning`` / ``stop``, with the closing speed from successive distances."""
+
+    def __init__(self, config: WarningConfig | None = None) -> None:
+        self.config = config or WarningConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = "clear"
+        self.ttc_s = math.inf
+        self._prev: tuple[float, float] | None = None  # (time, distance)
+        self._closing = 0.0
+        self._calm_since: float | None = None
+
+    def update(self, estimate: ObstacleEstimate, speed_mps: float, time_s: float) -> str:
+        cfg = self.config
+        want, ttc = "clear", math.inf
+        if estimate.in_path and math.isfinite(estimate.distance_m):
+            d = estimate.distance_m
+            closing = speed_mps  # a static obstacle unless the distances say otherwise
+            if self._prev is not None and time_s > self._prev[0]:
+                rate = (self._prev[1] - d) / (time_s - self._prev[0])
+                self._closing = 0.8 * self._closing + 0.2 * rate if self._closing else rate
+                closing = min(speed_mps, max(self._closing, 0.0)) if abs(d - self._prev[1]) < 5.0 else speed_mps
+            self._prev = (time_s, d)
+            if closing > cfg.min_speed_mps:
+                ttc = d / closing
+            if d <= cfg.protective_field_m(speed_mps):
+                want = "stop"
+            elif ttc <= cfg.ttc_warn_s or d <= cfg.warning_field_m(speed_mps):
+                want = "warning"
+        else:
+            self._prev, self._closing = None, 0.0
+        self.ttc_s = ttc
+        rank = WARN_STATES.index
+        if rank(want) >= rank(self.state):
+            self.state, self._calm_since = want, None
+        else:  # leave a higher state only after it has been unneeded for hold_s
+            self._calm_since = time_s if self._calm_since is None else self._calm_since
+            if time_s - self._calm_since >= cfg.hold_s:
+                self.state, self._calm_since = want, None
+        return self.state
+
+
+@dataclass
+class WarningEvent:
+    time_s: float
+    state: str  #: warning or stop
+    obstacle: int  #: the in-path obstacle (ground truth) it refers to, -1: none (a false warning)
+    ttc_s: float  #: ground-truth time to collision at that moment (distance / speed)
+    distance_m: float  #: ground-truth distance
+
+
+class WarningPart(BasePart):
+    """Runs an estimator and the warning logic each step; scores the warnings against the ground truth.
+
+    ``state`` is the current warning state (the dashboard reads it). An obstacle counts as *due*
+    once it stands on the lane ahead within the warning range (``due_m`` or 2.4 s of driving);
+    its lead time is the ground-truth time to collision at its first warning. A warning with no
+    in-path obstacle within ``false_m`` ahead is a false warning.
+    """
+
+    def __init__(self, estimator: ObstacleEstimator | None = None, config: WarningConfig | None = None, false_m: float = 30.0) -> None:
+        self.estimator = estimator or GroundTruthEstimator()
+        self.logic = WarningLogic(config)
+        self.false_m = false_m
+        self.state = "clear"
+        self.estimate = ObstacleEstimate(False)
+        self.events: list[WarningEvent] = []
+        self.lead_s: dict[int, float] = {}  #: obstacle index -> lead time (ground-truth TTC at its first warning)
+        self.due: set[int] = set()  #: static in-path obstacles that were approached (they had to be warned)
+        self.distance_m = 0.0
+
+    def start(self, sim: Simulator) -> None:
+        self.estimator.reset()
+        self.logic.reset()
+        self.estimate = ObstacleEstimate(False)
+        self.state, self.events, self.lead_s, self.due, self.distance_m = "clear", [], {}, set(), 0.0
+        self._last_progress = 0.0
+        self._episode: dict[int, float] = {}
+
+    def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
+        return tuple(self.estimator.cameras)
+
+    def on_step(self, step: Step) -> None:
+        gt, obs = step.gt, step.observation
+        self.distance_m += max(0.0, gt.progress_m - self._last_progress)
+        self._last_progress = gt.progress_m
+        self.estimate = self.estimator.estimate(obs)
+        prev = self.state
+        self.state = self.logic.update(self.estimate, gt.speed_mps, gt.time_s)
+        sc = step.sim.scenario
+        truth = nearest_in_path(step.sim.track, sc, gt, step.sim.config.vehicle, max_distance_m=self.false_m) if sc.obstacles else None
+        ttc = truth.distance_m / gt.speed_mps if truth is not None and gt.speed_mps > 0.1 else math.inf
+        if truth is not None and truth.speed_mps == 0.0 and truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
+            self.due.add(truth.index)
+        if prev == "clear" and self.state != "clear":
+            # a warning episode starts: it covers every obstacle on the lane ahead (a group of cones is warned once)
+            self._episode = {
+                o.index: max(o.distance_m, 0.0) / gt.speed_mps if gt.speed_mps > 0.1 else math.inf
+                for o in obstacles_ahead(step.sim.track, sc, gt, step.sim.config.vehicle)
+                if o.in_lane and 0.0 <= o.distance_m <= 60.0
+            }
+        elif self.state == "clear":
+            self._episode = {}
+        if self.state != "clear" and truth is not None and truth.index not in self.lead_s:
+            self.lead_s[truth.index] = self._episode.get(truth.index, max(ttc, 0.0))
+        if WARN_STATES.index(self.state) > WARN_STATES.index(prev):
+            self.events.append(
+                WarningEvent(gt.time_s, self.state, -1 if truth is None else truth.index, ttc, truth.distance_m if truth else math.inf)
+            )
+
+    @property
+    def missed(self) -> list[int]:
+        """Static in-path obstacles approached without any warning before."""
+        return sorted(self.due - set(self.lead_s))
+
+    @property
+    def false_warnings(self) -> int:
+        return sum(1 for e in self.events if e.obstacle < 0 and (e.state == "warning" or e.state == "stop"))
+
+
+# --- metrics ----------------------------------------------------------------------------------
+
+
+@dataclass
+class ReturnToLane:
+    """After a pass: how long, and how far, until the car was back within 0.3 m of its lane center."""
+
+    obstacles: tuple[int, ...]
+    time_s: float  #: inf: it never came back
+    distance_m: float
+
+
+class ScenarioMetricsPart(BasePart):
+    """Collisions once per obstacle, stops, clearance while passing, and the return to the lane after each pass."""
+
+    def __init__(self, stop_speed_mps: float = 0.2, stop_min_s: float = 1.0, stop_reach_m: float = 20.0) -> None:
+        self.stop_speed_mps, self.stop_min_s, self.stop_reach_m = stop_speed_mps, stop_min_s, stop_reach_m
+
+    def start(self, sim: Simulator) -> None:
+        self.sim = sim
+        sc = sim.scenario
+        self.hits: dict[int, str] = {}
+        self.correct_stops = self.unnecessary_stops = 0
+        self.min_clearance_m = math.inf
+        self.returns: list[ReturnToLane] = []
+        self._passed: set[int] = set()
+        self._open: tuple[tuple[int, ...], float, float] | None = None  # (obstacles, time, progress) of a pass not yet returned
+        self._still_since: float | None = None
+        self._stop_counted = False
+        info = SCENARIO_INFO.get(sc.name)
+        self._action = info.action if info is not None else "any"
+        self._half = [footprint_half(o) for o in sc.obstacles]
+
+    def on_step(self, step: Step) -> None:
+        gt, sim = step.gt, self.sim
+        sc = sim.scenario
+        if gt.collision_index >= 0 and gt.collision_index not in self.hits:
+            self.hits[gt.collision_index] = sc.obstacles[gt.collision_index].kind
+        if not sc.obstacles:
+            self._stops(gt, None)
+            return
+        ahead = obstacles_ahead(sim.track, sc, gt, sim.config.vehicle)
+        car = sim.config.vehicle
+        c, sn = abs(math.cos(gt.heading_error_rad)), abs(math.sin(gt.heading_error_rad))
+        car_half_w = sn * car.length_m / 2 + c * car.width_m / 2
+        for o in ahead:
+            hs, hw = self._half[o.index]
+            center_ahead = o.distance_m + hs + car.length_m / 2  # center to center along the road
+            if abs(center_ahead) < hs + car.length_m / 2:  # beside it: the lateral gap is the clearance
+                gap = abs(o.lateral_m - gt.lateral_offset_m) - hw - car_half_w
+                self.min_clearance_m = min(self.min_clearance_m, gap)
+            if o.in_lane and o.speed_mps == 0.0 and o.index not in self._passed and center_ahead < -(hs + car.length_m / 2):
+                self._passed.add(o.index)  # the car's rear has passed it
+                prev = self._open[0] if self._open else ()
+                self._open = (prev + (o.index,), gt.time_s, gt.progress_m)
+        if self._open is not None and abs(gt.lateral_offset_m) <= RETURN_BAND_M:
+            obs, t0, p0 = self._open
+            self.returns.append(ReturnToLane(obs, gt.time_s - t0, gt.progress_m - p0))
+            self._open = None
+        blocking = next((o for o in ahead if o.in_lane and 0.0 <= o.distance_m <= self.stop_reach_m), None)
+        self._stops(gt, blocking)
+
+    def _stops(self, gt: GroundTruth, blocking: ObstacleAhead | None) -> None:
+        if gt.speed_mps < self.stop_speed_mps and gt.progress_m > 1.0:
+            self._still_since = gt.time_s if self._still_since is None else self._still_since
+            if not self._stop_counted and gt.time_s - self._still_since >= self.stop_min_s:
+                self._stop_counted = True
+                if blocking is not None and self._action in ("stop", "any", "follow"):
+                    self.correct_stops += 1
+                else:
+                    self.unnecessary_stops += 1
+        else:
+            self._still_since, self._stop_counted = None, False
+
+    def close(self) -> None:
+        if self._open is not None:
+            self.returns.append(ReturnToLane(self._open[0], math.inf, math.inf))
+            self._open = None
+
+
+def driving_score(route_completion_pct: float, collisions_by_kind: dict[str, int]) -> float:
+    """CARLA's driving score of one route: route completion × Π p_j^(n_j) over the collisions by kind."""
+    p = 1.0
+    for kind, n in collisions_by_kind.items():
+        p *= COLLISION_PENALTY.get(kind, STATIC_COLLISION_PENALTY) ** n
+    return route_completion_pct * p
+
+
+@dataclass
+class ScenarioRun:
+    """One pilot on one (track, scenario, seed): the AGV figures beside the drive's own result."""
+
+    pilot: str
+    track: int
+    scenario: str
+    seed: int
+    route_m: float
+    progress_m: float
+    collisions: dict[str, int]  #: obstacles hit, by kind (each obstacle once)
+    correct_stops: int
+    unnecessary_stops: int
+    min_clearance_m: float
+    returns: list[ReturnToLane]
+    lead_times_s: list[float]
+    missed: int
+    false_warnings: int
+    warnings_distance_m: float
+    off_road_steps: int
+    interventions: int
+
+    @property
+    def route_completion_pct(self) -> float:
+        return 100.0 * min(max(self.progress_m, 0.0) / self.route_m, 1.0) if self.route_m > 0 else 0.0
+
+    @property
+    def driving_score(self) -> float:
+        return driving_score(self.route_completion_pct, self.collisions)
+
+    def summary(self) -> dict[str, object]:
+        out = asdict(self)
+        out["route_completion_pct"] = self.route_completion_pct
+        out["driving_score"] = self.driving_score
+        return out
+
+
+@dataclass
+class ScenarioEvaluation:
+    pilot: str
+    runs: list[ScenarioRun]
+    drives: list[DriveResult] = field(repr=False, default_factory=list)
+
+    def overall(self) -> dict[str, float]:
+        r = self.runs
+        km = sum(max(x.progress_m, 0.0) for x in r) / 1000.0
+        kinds: dict[str, int] = {}
+        for x in r:
+            for k, n in x.collisions.items():
+                kinds[k] = kinds.get(k, 0) + n
+        rt = [y.time_s for x in r for y in x.returns]
+        rd = [y.distance_m for x in r for y in x.returns]
+        lead = [t for x in r for t in x.lead_times_s]
+        wkm = sum(x.warnings_distance_m for x in r) / 1000.0
+        return {
+            "runs": len(r),
+            "km": km,
+            "route_completion_pct": float(np.mean([x.route_completion_pct for x in r])) if r else 0.0,
+            "driving_score": float(np.mean([x.driving_score for x in r])) if r else 0.0,
+            "collisions": sum(kinds.values()),
+            "collisions_per_km": {k: n / km for k, n in sorted(kinds.items())} if km > 0 else {},
+            "correct_stops": sum(x.correct_stops for x in r),
+            "unnecessary_stops": sum(x.unnecessary_stops for x in r),
+            "min_clearance_m": min((x.min_clearance_m for x in r), default=math.inf),
+            "passes": len(rt),
+            "return_time_median_s": float(np.median(rt)) if rt else math.nan,
+            "return_time_max_s": max(rt) if rt else math.nan,
+            "return_distance_median_m": float(np.median(rd)) if rd else math.nan,
+            "return_distance_max_m": max(rd) if rd else math.nan,
+            "lead_time_median_s": float(np.median(lead)) if lead else math.nan,
+            "lead_time_min_s": min(lead) if lead else math.nan,
+            "missed": sum(x.missed for x in r),
+            "false_warnings_per_km": sum(x.false_warnings for x in r) / wkm if wkm > 0 else 0.0,
+        }
+
+    def evaluation(self, rule: InterventionRule) -> Evaluation:
+        """The drives as an ordinary :class:`Evaluation` (the usual table)."""
+        return Evaluation(self.pilot, self.drives, rule)
+
+
+#: the safety driver in scenario runs: passing means leaving the lane, so only leaving the road is an intervention;
+#: collisions are counted once per obstacle instead of re-centring the car
+SCENARIO_RULE = InterventionRule(offset_m=4.0, off_road=True, collision=False)
+
+
+def route_time_limit_s(route_m: float, speed_mps: float, lead_speeds_mps: Sequence[float] = ()) -> float:
+    """Simulated time for a scenario's route: at the set speed (or the slowest lead's) plus 20 % and 15 s."""
+    v_ref = min([speed_mps, *[s for s in lead_speeds_mps if s > 0]])
+    return route_m / max(v_ref, 0.5) * 1.2 + 15.0
+
+
+def run_scenario(
+    sim: Simulator,
+    pilot: Pilot,
+    scenario: str,
+    seed: int,
+    speed_mps: float,
+    estimator: ObstacleEstimator | None = None,
+    warning: WarningConfig | None = None,
+    parts: Sequence[BasePart] = (),
+    progress: bool = False,
+    max_seconds: float | None = None,
+) -> tuple[ScenarioRun, DriveResult]:
+    """One drive of ``pilot`` over the route of ``scenario`` with ``seed`` on the simulator's track."""
+    cfg = ScenarioConfig(scenario, seed)
+    sc = cfg.build(sim.track)
+    route = sc.route_m if sc.route_m is not None else sim.track.length_m
+    limit = max_seconds or route_time_limit_s(route, speed_mps, [o.speed_mps for o in sc.obstacles])
+    metrics, warn = ScenarioMetricsPart(), WarningPart(estimator, warning)
+    result = drive(
+        sim, pilot, laps=None, max_seconds=limit, parts=[metrics, warn, *parts], intervention=SCENARIO_RULE, progress=progress, scenario=sc
+    )
+    kinds: dict[str, int] = {}
+    for k in metrics.hits.values():
+        kinds[k] = kinds.get(k, 0) + 1
+    run = ScenarioRun(
+        pilot=pilot.name,
+        track=sim.track_seed,
+        scenario=scenario,
+        seed=seed,
+        route_m=route,
+        progress_m=sim.ground_truth.progress_m,
+        collisions=kinds,
+        correct_stops=metrics.correct_stops,
+        unnecessary_stops=metrics.unnecessary_stops,
+        min_clearance_m=metrics.min_clearance_m,
+        returns=metrics.returns,
+        lead_times_s=[warn.lead_s[i] for i in sorted(warn.lead_s)],
+        missed=len(warn.missed),
+        false_warnings=warn.false_warnings,
+        warnings_distance_m=warn.distance_m,
+        off_road_steps=result.off_road_steps,
+        interventions=result.interventions,
+    )
+    return run, result
+
+
+def evaluate_scenarios(
+    specs: Sequence[PilotSpec],
+    tracks: Sequence[int],
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    sim_config: SimConfig | None = None,
+    estimator: Callable[[], ObstacleEstimator] | None = None,
+    warning: WarningConfig | None = None,
+    progress: bool = True,
+    max_seconds: float | None = None,
+) -> list[ScenarioEvaluation]:
+    """Every pilot on every track × scenario × seed (one simulator per track); ``estimator`` makes the warning's estimator."""
+    from tqdm import tqdm
+
+    for name in scenarios:
+        scenario_info(name)  # an unknown name lists the valid ones
+    seeds = check_scenario_seeds(seeds)
+    names = unique_names(specs)
+    pilots = [s.build() for s in specs]
+    for p, n in zip(pilots, names, strict=True):
+        p.name = n
+    out = [ScenarioEvaluation(n, []) for n in names]
+    bar = tqdm(
+        total=len(tracks) * len(scenarios) * len(seeds) * len(specs), unit="run", desc="scenarios", disable=not progress, leave=False
+    )
+    try:
+        for t in tracks:
+            sim = Simulator(t, sim_config)
+            for name in scenarios:
+                for seed in seeds:
+                    for spec, p, ev in zip(specs, pilots, out, strict=True):
+                        run, res = run_scenario(
+                            sim,
+                            p,
+                            name,
+                            seed,
+                            spec.options.speed_mph * MPH_TO_MPS,
+                            estimator() if estimator else None,
+                            warning,
+                            max_seconds=max_seconds,
+                        )
+                        ev.runs.append(run)
+                        ev.drives.append(res)
+                        bar.update(1)
+    finally:
+        bar.close()
+    return out
+
+
+def _f(x: float, spec: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and (math.isnan(x) or math.isinf(x))) else format(x, spec)
+
+
+def agv_table(evals: Sequence[ScenarioEvaluation]) -> str:
+    """Per pilot and scenario: route completion, driving score, collisions per km by kind, stops, return, warnings."""
+    width = max([14] + [len(e.pilot) for e in evals])
+    head = (
+        f"{'scenario':>13s} {'pilot':>{width}s} {'runs':>4s} {'RC %':>6s} {'DS':>6s} {'coll.':>5s} {'coll/km by kind':>22s} "
+        f"{'stops ok/unn.':>13s} {'clear m':>7s} {'back s med/max':>14s} {'back m med/max':>14s} {'lead s med/min':>14s} "
+        f"{'missed':>6s} {'FW/km':>5s}"
+    )
+    lines = [head, "-" * len(head)]
+    scen = sorted({r.scenario for e in evals for r in e.runs}) + ["all"]
+    for name in scen:
+        for e in evals:
+            runs = [r for r in e.runs if name in ("all", r.scenario)]
+            if not runs:
+                continue
+            o = ScenarioEvaluation(e.pilot, runs).overall()
+            per_km = ", ".join(f"{k} {x:.2f}" for k, x in o["collisions_per_km"].items()) or "0"  # type: ignore[union-attr]
+            lines.append(
+                f"{name:>13s} {e.pilot:>{width}s} {o['runs']:4d} {o['route_completion_pct']:6.1f} {o['driving_score']:6.1f} "
+                f"{o['collisions']:5d} {per_km:>22s} {o['correct_stops']:6d}/{o['unnecessary_stops']:<6d} {_f(o['min_clearance_m']):>7s} "
+                f"{_f(o['return_time_median_s'], '.1f') + '/' + _f(o['return_time_max_s'], '.1f'):>14s} "
+                f"{_f(o['return_distance_median_m'], '.1f') + '/' + _f(o['return_distance_max_m'], '.1f'):>14s} "
+                f"{_f(o['lead_time_median_s']) + '/' + _f(o['lead_time_min_s']):>14s} {o['missed']:6d} {o['false_warnings_per_km']:5.2f}"
+            )
+        if name != scen[-1]:
+            lines.append("")
+    return "\n".join(lines)
+
+
+def write_agv_json(evals: Sequence[ScenarioEvaluation], path: str | os.PathLike[str]) -> None:
+    def clean(x: object) -> object:
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(y) for k, y in x.items()}
+        if isinstance(x, list):
+            return [clean(y) for y in x]
+        return x
+
+    doc = {"pilots": [{"pilot": e.pilot, "overall": clean(e.overall()), "runs": [clean(r.summary()) for r in e.runs]} for e in evals]}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(doc, indent=2))
+
+
+_FIELD_COLORS = {"protective": (230, 40, 40), "warning": (250, 190, 30)}
+
+
+def draw_fields(topdown: np.ndarray, span_m: float, vehicle: VehicleConfig, speed_mps: float, warning: WarningPart) -> np.ndarray:
+    """The warning and protective fields ahead of the car on a heading-up top-down view (car at the center); the active one filled."""
+    import cv2
+
+    img = topdown.copy()
+    h, w = img.shape[:2]
+    ppm = w / span_m
+    cx, cy = w / 2, h / 2
+    front = cy - vehicle.length_m / 2 * ppm
+    half = (vehicle.width_m / 2 + 0.5) * ppm
+    cfg = warning.logic.config
+    fields = (("warning", cfg.warning_field_m(speed_mps)), ("protective", cfg.protective_field_m(speed_mps)))
+    active = {"warning": "warning", "stop": "protective"}.get(warning.state)
+    for name, length in fields:
+        p0, p1 = (int(cx - half), int(front - length * ppm)), (int(cx + half), int(front))
+        if name == active:
+            over = img.copy()
+            cv2.rectangle(over, p0, p1, _FIELD_COLORS[name], -1)
+            img = cv2.addWeighted(over, 0.45, img, 0.55, 0)
+        cv2.rectangle(img, p0, p1, _FIELD_COLORS[name], 1, cv2.LINE_AA)
+    label = warning.state.upper()
+    put_label(img, label, (6, 18), 0.5, _FIELD_COLORS.get(active or "", (40, 200, 60)))
+    return img

@@ -1,0 +1,240 @@
+"""Closed-loop evaluation of any pilots side by side, with NVIDIA's autonomy metric.
+
+Every pilot drives every track under the same :class:`InterventionRule` (1 m from the lane
+center, off road or a collision; re-centred; 6 s each) in the same world and scenario, so the
+expert, a cloned network and an RL agent land in one table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drivelab._io import atomic_write_text
+from drivelab.driving.interventions import InterventionRule, autonomy
+from drivelab.driving.loop import DriveResult, drive
+from drivelab.driving.pilots import PilotSpec
+from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.types import Pilot
+
+
+@dataclass
+class Evaluation:
+    pilot: str
+    results: list[DriveResult]
+    rule: InterventionRule = field(default_factory=InterventionRule)
+
+    def overall(self) -> dict[str, float]:
+        r = self.results
+        elapsed = sum(x.elapsed_s for x in r)
+        n = sum(x.interventions for x in r)
+        steps = sum(x.steps for x in r)
+        return {
+            "tracks": len(r),
+            "elapsed_s": elapsed,
+            "interventions": n,
+            "autonomy_pct": autonomy(n, elapsed, self.rule.penalty_s) if elapsed > 0 else 0.0,
+            "mean_track_autonomy_pct": float(np.mean([x.autonomy_pct for x in r])) if r else 0.0,
+            "clean_laps": sum(x.clean_laps for x in r),
+            "laps_completed": sum(x.laps_completed for x in r),
+            "lateral_rmse_m": float(np.sqrt(sum(x.rmse_offset_m**2 * x.steps for x in r) / max(steps, 1))),
+            "max_abs_offset_m": max((x.max_abs_offset_m for x in r), default=0.0),
+            "mean_speed_mph": float(sum(x.mean_speed_mph * x.steps for x in r) / max(steps, 1)),
+        }
+
+    def to_json(self) -> dict:
+        return {"pilot": self.pilot, "overall": self.overall(), "per_track": [x.summary() for x in self.results]}
+
+
+def unique_names(specs: Sequence[PilotSpec | Pilot]) -> list[str]:
+    """Table names of the pilots: the folder's name, with its parent's when two folders share a name."""
+    names = [s.label if isinstance(s, PilotSpec) else s.name for s in specs]
+    for i, s in enumerate(specs):
+        if names.count(names[i]) > 1 and isinstance(s, PilotSpec) and s.path is not None:
+            names[i] = f"{Path(s.path).parent.name}/{Path(s.path).name}"
+    return names
+
+
+def _drive_one(
+    spec: PilotSpec,
+    name: str,
+    track: int,
+    laps: int,
+    max_seconds: float | None,
+    sim_config: SimConfig | None,
+    rule: InterventionRule,
+    progress: bool,
+) -> DriveResult:
+    pilot = spec.build()
+    pilot.name = name
+    return drive(Simulator(track, sim_config), pilot, laps=laps, max_seconds=max_seconds, intervention=rule, progress=progress)
+
+
+def _drive_in_worker(*args: object) -> DriveResult:
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core
+    return _drive_one(*args)  # type: ignore[arg-type]
+
+
+def evaluate(
+    specs: Sequence[PilotSpec | Pilot],
+    tracks: Sequence[int],
+    laps: int = 1,
+    sim_config: SimConfig | None = None,
+    max_seconds: float | None = None,
+    jobs: int = 1,
+    progress: bool = True,
+    rule: InterventionRule | None = None,
+) -> list[Evaluation]:
+    """Every pilot on every track (the world and scenario of ``sim_config``), under the same ``rule``.
+
+    ``specs``: pilot recipes (:func:`~drivelab.driving.pilots.pilot_spec`), or pilot objects (with ``jobs=1``).
+    In one process the drives go track by track, so each track's world is built once for all the
+    pilots; with ``jobs`` > 1 they run in that many processes.
+    """
+    rule = rule or InterventionRule()
+    objects = [s for s in specs if not isinstance(s, PilotSpec)]
+    if objects and jobs > 1:
+        raise ValueError("pilot objects are evaluated in one process (jobs=1); give PilotSpec recipes to use several")
+    names = unique_names(specs)
+    if jobs <= 1:
+        pilots = [s.build() if isinstance(s, PilotSpec) else s for s in specs]  # a bad folder fails before any drive
+        for pilot, name in zip(pilots, names, strict=True):
+            pilot.name = name
+        results: list[list[DriveResult]] = [[] for _ in pilots]
+        for t in tracks:
+            sim = Simulator(t, sim_config)
+            for pilot, out in zip(pilots, results, strict=True):
+                out.append(drive(sim, pilot, laps=laps, max_seconds=max_seconds, intervention=rule, progress=progress))
+        return [Evaluation(n, r, rule) for n, r in zip(names, results, strict=True)]
+    for s in specs:
+        s.build()  # type: ignore[union-attr]  # fails early, in this process, on a bad folder
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = [
+            [pool.submit(_drive_in_worker, s, n, t, laps, max_seconds, sim_config, rule, False) for t in tracks]
+            for s, n in zip(specs, names, strict=False)
+        ]
+        bar = tqdm(total=len(specs) * len(tracks), unit="drive", desc="evaluating", disable=not progress, leave=False)
+        results = []
+        for row in futures:
+            out = []
+            for f in row:
+                out.append(f.result())
+                bar.update(1)
+            results.append(out)
+        bar.close()
+    return [Evaluation(n, r, rule) for n, r in zip(names, results, strict=False)]
+
+
+def table(evals: list[Evaluation]) -> str:
+    """Per track and overall, every pilot side by side."""
+    width = max([18] + [len(e.pilot) for e in evals])
+    head = (
+        f"{'track':>7s} {'pilot':>{width}s} {'autonomy %':>10s} {'interv.':>7s} {'clean laps':>10s} {'RMSE m':>7s} {'max|d| m':>8s} "
+        f"{'mph':>5s} {'time s':>7s}"
+    )
+    lines = [head, "-" * len(head)]
+    for i in range(len(evals[0].results)):
+        for e in evals:
+            r = e.results[i]
+            lines.append(
+                f"{r.track:7d} {e.pilot:>{width}s} {r.autonomy_pct:10.2f} {r.interventions:7d} {r.clean_laps:10d} {r.rmse_offset_m:7.3f} "
+                f"{r.max_abs_offset_m:8.3f} {r.mean_speed_mph:5.1f} {r.elapsed_s:7.1f}"
+            )
+    lines.append("-" * len(head))
+    for e in evals:
+        o = e.overall()
+        lines.append(
+            f"{'all':>7s} {e.pilot:>{width}s} {o['mean_track_autonomy_pct']:10.2f} {o['interventions']:7d} {o['clean_laps']:10d} "
+            f"{o['lateral_rmse_m']:7.3f} {o['max_abs_offset_m']:8.3f} {o['mean_speed_mph']:5.1f} {o['elapsed_s']:7.1f}"
+        )
+    return "\n".join(lines)
+
+
+def write_json(evals: list[Evaluation], path: str | os.PathLike[str], sim_config: SimConfig | None = None) -> None:
+    rule = evals[0].rule if evals else InterventionRule()
+    doc = {"intervention_offset_m": rule.offset_m, "penalty_s": rule.penalty_s, "pilots": [e.to_json() for e in evals]}
+    if sim_config is not None:
+        doc["world"] = asdict(sim_config.world)
+        doc["scenario"] = asdict(sim_config.scenario)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(doc, indent=2))
+
+
+def plot_trajectory(results: Sequence[DriveResult], path: str | os.PathLike[str], sim_config: SimConfig | None = None) -> None:
+    """Top-down view of one track: road edges; the first pilot's path coloured by |d|, the others as thin lines,
+    the first pilot's interventions as crosses."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from drivelab.sim.track import Track
+
+    cfg = sim_config or SimConfig()
+    main, others = results[0], results[1:]
+    tr = Track.generate(main.track, cfg.track)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for off in (-tr.road_half_width_m, tr.road_half_width_m):
+        edge = tr.point_at(tr.s_m, off)
+        ax.plot(np.append(edge[:, 0], edge[0, 0]), np.append(edge[:, 1], edge[0, 1]), color="0.4", lw=0.8)
+    for r, color in zip(others, ("tab:green", "tab:orange", "tab:purple", "tab:brown"), strict=False):
+        if len(r.trajectory_xy):
+            ax.plot(r.trajectory_xy[:, 0], r.trajectory_xy[:, 1], color=color, lw=0.6, alpha=0.7, label=r.pilot)
+    xy = main.trajectory_xy
+    if len(xy) > 1:
+        seg = np.stack([xy[:-1], xy[1:]], axis=1)
+        lc = LineCollection(seg, cmap="viridis", norm=plt.Normalize(0, 1.0), linewidths=1.6)
+        lc.set_array(np.abs(main.offsets_m[:-1]))
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, fraction=0.04, label=f"|d| (m) of {main.pilot}")
+    if main.intervention_xy:
+        p = np.array(main.intervention_xy)
+        ax.plot(p[:, 0], p[:, 1], "x", color="red", ms=9, mew=2, label=f"{len(p)} interventions")
+    ax.plot(*tr.lane_pose(0.0)[:2], "k>", ms=8, label="start")
+    ax.set_aspect("equal")
+    ax.set_title(f"track {main.track}: {main.pilot}, autonomy {main.autonomy_pct:.1f} %")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_summary(evals: list[Evaluation], path: str | os.PathLike[str]) -> None:
+    """One plot of several pilots: autonomy and lateral RMSE per track, side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tracks = [r.track for r in evals[0].results]
+    x = np.arange(len(tracks))
+    w = 0.8 / len(evals)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(max(6.0, 0.45 * len(tracks) + 2), 6), sharex=True)
+    for k, e in enumerate(evals):
+        a1.bar(x + k * w, [r.autonomy_pct for r in e.results], w, label=f"{e.pilot} ({e.overall()['mean_track_autonomy_pct']:.1f} %)")
+        a2.bar(x + k * w, [r.rmse_offset_m for r in e.results], w, label=f"{e.pilot} ({e.overall()['lateral_rmse_m']:.3f} m)")
+    a1.set_ylabel("autonomy %")
+    a1.set_ylim(0, 105)
+    a2.set_ylabel("lateral RMSE (m)")
+    a2.set_xticks(x + 0.4 - w / 2, [str(t) for t in tracks], rotation=60, fontsize=8)
+    a2.set_xlabel("track")
+    a1.legend(fontsize=8, loc="lower left")
+    a2.legend(fontsize=8, loc="upper left")
+    a1.set_title("Closed-loop evaluation (NVIDIA autonomy, 1 m / off road / collision, 6 s each)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

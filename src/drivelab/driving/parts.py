@@ -1,0 +1,128 @@
+"""Parts of the drive loop: the dashboard video, the Udacity-format recorder and the expert labeller."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import cv2
+import numpy as np
+
+from drivelab.data.record import Recorder
+from drivelab.driving.loop import BasePart, Step
+from drivelab.driving.video import VideoWriter, dashboard
+from drivelab.sim.expert import ExpertConfig, ExpertDriver
+from drivelab.sim.render import track_minimap
+from drivelab.sim.simulator import Simulator
+from drivelab.types import MPH_TO_MPS
+
+
+class ExpertLabelPart(BasePart):
+    """Puts the expert's command for the current state into ``step.label`` (shown beside a pilot's own in the video).
+
+    Put it before the parts that show or record labels. It leaves a label the pilot gave (the
+    expert pilot's own, which knows its speed controller's state) as it is.
+    """
+
+    def __init__(self, config: ExpertConfig | None = None) -> None:
+        self.config = config or ExpertConfig()
+        self._driver: ExpertDriver | None = None
+
+    def start(self, sim: Simulator) -> None:
+        self._driver = ExpertDriver(sim.track, self.config, vehicle=sim.config.vehicle, dt_s=sim.config.dt_s)
+
+    def on_step(self, step: Step) -> None:
+        if step.label is None and self._driver is not None:
+            step.label = self._driver.label(step.gt)
+
+
+class VideoPart(BasePart):
+    """Writes the dashboard (cameras, top-down view, track map, telemetry) to an H.264 MP4, every ``every``-th step."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        cameras: list[str] | None = None,
+        fps: float = 30.0,
+        every: int = 1,
+        warning: object | None = None,
+    ) -> None:
+        """``warning``: a :class:`drivelab.driving.agv.WarningPart` (put it before this part): its fields and state are drawn."""
+        self.path = path
+        self.warning = warning
+        self.writer = VideoWriter(path, fps / every)
+        self.every = every
+        self._wanted = cameras
+        self._names: tuple[str, ...] = ()
+        self._minimap: tuple[np.ndarray, np.ndarray] | None = None
+        self._trail: list[tuple[float, float]] = []
+
+    def start(self, sim: Simulator) -> None:
+        # left to right as seen from the car
+        self._names = tuple(self._wanted or [n for n in ("left", "center", "right") if n in sim.cameras] or sim.camera_names)
+        self._minimap = track_minimap(sim.world, 240)
+        self._trail = []
+
+    def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
+        return () if index % self.every else self._names
+
+    def on_step(self, step: Step) -> None:
+        sim, gt = step.sim, step.gt
+        self._trail.append((gt.x_m, gt.y_m))
+        if step.index % self.every:
+            return
+        assert self._minimap is not None, "start() the part first"
+        base, a = self._minimap
+        mm = base.copy()
+        p = a @ np.array([gt.x_m, gt.y_m, 1.0])
+        cv2.circle(mm, (int(p[0]), int(p[1])), 5, (250, 210, 30), -1, cv2.LINE_AA)
+        cams = [step.observation.frame(n) for n in self._names]
+        h = cams[0].shape[0]
+        topdown = sim.render_topdown(240, 50.0, np.array(self._trail[-600:]))
+        if self.warning is not None:
+            from drivelab.driving.agv import draw_fields
+
+            topdown = draw_fields(topdown, 50.0, sim.config.vehicle, gt.speed_mps, self.warning)
+        lines = [
+            f"track {sim.track_seed}  t {gt.time_s:6.1f} s  lap {gt.lap}",
+            f"speed {gt.speed_mps / MPH_TO_MPS:5.1f} mph",
+            f"offset d {gt.lateral_offset_m:+.2f} m",
+            f"heading err {math.degrees(gt.heading_error_rad):+.1f} deg",
+        ]
+        if step.intervention:
+            lines.append("INTERVENTION")
+        if self.warning is not None:
+            est = self.warning.estimate  # type: ignore[attr-defined]
+            state = self.warning.state.upper()  # type: ignore[attr-defined]
+            lines.append(f"{state}  obstacle {est.distance_m:.1f} m" if est.in_path else state)
+        steer = {"command": (step.controls.steering, (250, 210, 30))}
+        if step.label is not None:
+            steer["expert"] = (step.label.steering, (90, 200, 255))
+        frame = dashboard(
+            [c if c.shape[0] == h else cv2.resize(c, (c.shape[1] * h // c.shape[0], h)) for c in cams], topdown, mm, lines, steer
+        )
+        self.writer.write(frame)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class RecorderPart(BasePart):
+    """Feeds a :class:`~drivelab.data.record.Recorder` (one per recording folder) from a drive; several drives may share one.
+
+    The log's command is the expert's clean label when there is one (the pilot's command otherwise),
+    as the paper's recordings with steering noise need: the car drifts, the label recovers.
+    """
+
+    def __init__(self, recorder: Recorder, settings: dict | None = None) -> None:
+        self.recorder, self.settings = recorder, settings or {}
+
+    def start(self, sim: Simulator) -> None:
+        self.recorder.start_track(sim, self.settings)
+
+    def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
+        return self.recorder.cameras if self.recorder.due(time_s) else ()
+
+    def on_step(self, step: Step) -> None:
+        if self.recorder.due(step.gt.time_s):
+            self.recorder.write(step.sim, step.gt, dict(step.observation.frames), step.label or step.controls, step.controls)

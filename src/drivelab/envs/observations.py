@@ -1,0 +1,192 @@
+"""Observation types: what an agent sees, built from camera frames and the simulator's ground truth.
+
+Each type has ``space()``, ``cameras`` (the frames it needs) and
+``observe(frames, gt, track)``. The same call builds the observation inside an env and inside
+an RL pilot driving in the evaluator (:func:`observe_from`, from a
+:class:`drivelab.types.Observation`), so a trained agent sees in evaluation exactly what it saw
+in training — provided the frames come from the same camera: an image type with
+``resize_from_rig`` takes the rig's frame (320×160 by default, what the drive loop renders)
+and shrinks it with ``cv2.INTER_AREA``, in the env and in the pilot alike.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+from gymnasium import spaces
+
+from drivelab.errors import ConfigError
+from drivelab.sim.simulator import GroundTruth
+from drivelab.sim.track import Track
+from drivelab.types import Observation
+
+STATE_HIGH = np.array([20.0, 20.0, math.pi], np.float32)  #: |v| m/s, |d| m, |φ| rad bounds of the state vector
+WAYPOINT_LIMIT_M = 100.0
+
+
+class ObservationType(Protocol):
+    cameras: tuple[str, ...]
+
+    def space(self) -> spaces.Space: ...
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> Any: ...
+
+
+@dataclass(frozen=True)
+class CameraObservation:
+    """One camera's RGB image, ``Box(0, 255, (height, width, 3), uint8)``.
+
+    A frame of another size (the rig's) is shrunk to (width, height) with ``cv2.INTER_AREA``.
+    """
+
+    camera: str = "center"
+    width_px: int = 84
+    height_px: int = 84
+
+    def __post_init__(self) -> None:
+        for f in ("width_px", "height_px"):
+            value = getattr(self, f)
+            if not isinstance(value, int) or not 8 <= value <= 4096:
+                raise ConfigError(f"CameraObservation.{f} must be an integer in [8, 4096], got {value!r}")
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return (self.camera,)
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(0, 255, (self.height_px, self.width_px, 3), np.uint8)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
+        img = frames[self.camera]
+        if img.shape[:2] != (self.height_px, self.width_px):
+            img = cv2.resize(img, (self.width_px, self.height_px), interpolation=cv2.INTER_AREA)
+        return img
+
+
+@dataclass(frozen=True)
+class FlattenObservation:
+    """The camera image reduced to a small grayscale grid, flattened: ``Box(0, 1, (rows · cols,), float32)``.
+
+    As the source paper's code (11×11 = 121 values): RGB → gray, ``cv2.INTER_AREA`` to the grid, / 255.
+    """
+
+    camera: str = "center"
+    cols: int = 11
+    rows: int = 11
+
+    def __post_init__(self) -> None:
+        for f in ("cols", "rows"):
+            value = getattr(self, f)
+            if not isinstance(value, int) or not 2 <= value <= 256:
+                raise ConfigError(f"FlattenObservation.{f} must be an integer in [2, 256], got {value!r}")
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return (self.camera,)
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(0.0, 1.0, (self.rows * self.cols,), np.float32)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
+        gray = cv2.cvtColor(frames[self.camera], cv2.COLOR_RGB2GRAY)
+        small = cv2.resize(gray, (self.cols, self.rows), interpolation=cv2.INTER_AREA)
+        return small.reshape(-1).astype(np.float32) / 255.0
+
+
+@dataclass(frozen=True)
+class StateObservation:
+    """The paper's driving features df = (v m/s, d m, φ rad), float32, clipped to ±(20, 20, π)."""
+
+    cameras: tuple[str, ...] = ()
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(-STATE_HIGH, STATE_HIGH, (3,), np.float32)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
+        s = np.array([gt.speed_mps, gt.lateral_offset_m, gt.heading_error_rad], np.float32)
+        return np.clip(s, -STATE_HIGH, STATE_HIGH)
+
+
+@dataclass(frozen=True)
+class WaypointsObservation:
+    """The next ``count`` lane-center points ahead, ``spacing_m`` apart, in the car frame (x forward, y left), metres,
+    flattened (x0, y0, x1, y1, ...): ``Box(-100, 100, (2 · count,), float32)``."""
+
+    count: int = 10
+    spacing_m: float = 4.0
+    cameras: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.count, int) or not 1 <= self.count <= 200:
+            raise ConfigError(f"WaypointsObservation.count must be an integer in [1, 200], got {self.count!r}")
+        if not isinstance(self.spacing_m, (int, float)) or not 0.1 <= self.spacing_m <= 50:
+            raise ConfigError(f"WaypointsObservation.spacing_m must be in [0.1, 50] m, got {self.spacing_m!r}")
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(-WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M, (2 * self.count,), np.float32)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
+        wp = track.waypoints(gt.x_m, gt.y_m, gt.yaw_rad, gt.s_m, self.count, self.spacing_m)
+        return np.clip(wp.reshape(-1), -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M).astype(np.float32)
+
+
+#: bound of the curvature observation (1/m); drivelab's tracks have curve radii >= 15 m (|κ| <= 0.067)
+CURVATURE_LIMIT_INV_M = 0.5
+
+
+@dataclass(frozen=True)
+class CurvatureObservation:
+    """The lane's curvature at ``distances_m`` ahead of the car along the lane, 1/m, positive = bends left
+    (the sign of d and φ): ``Box(-0.5, 0.5, (len(distances_m),), float32)``.
+
+    What a planner or a map gives a driver about the road ahead, as one number per distance; the
+    waypoints hold the same information implicitly. Tabular Q-learning bins it (it cannot read waypoints).
+    """
+
+    distances_m: tuple[float, ...] = (3.0,)
+    cameras: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        d = self.distances_m
+        if not isinstance(d, tuple) or not d or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 <= x <= 200 for x in d):
+            raise ConfigError(f"CurvatureObservation.distances_m must be a non-empty tuple of distances in [0, 200] m, got {d!r}")
+
+    def space(self) -> spaces.Box:
+        n = len(self.distances_m)
+        return spaces.Box(-CURVATURE_LIMIT_INV_M, CURVATURE_LIMIT_INV_M, (n,), np.float32)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
+        k = track.lane_curvature_inv_m(gt.s_m + np.asarray(self.distances_m, np.float64))
+        return np.clip(np.asarray(k, np.float32), -CURVATURE_LIMIT_INV_M, CURVATURE_LIMIT_INV_M)
+
+
+@dataclass(frozen=True)
+class DictObservation:
+    """Several named parts: ``Dict({key: part.space()})``."""
+
+    parts: tuple[tuple[str, Any], ...]
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        names: list[str] = []
+        for _, p in self.parts:
+            names += [c for c in p.cameras if c not in names]
+        return tuple(names)
+
+    def space(self) -> spaces.Dict:
+        return spaces.Dict({k: p.space() for k, p in self.parts})
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> dict[str, Any]:
+        return {k: p.observe(frames, gt, track) for k, p in self.parts}
+
+
+def observe_from(obs_type: ObservationType, observation: Observation, who: str = "an RL pilot") -> Any:
+    """The observation ``obs_type`` builds from a drive loop's :class:`Observation` (frames + ground truth + track)."""
+    gt = observation.require_ground_truth(who)
+    frames = {name: observation.frame(name) for name in obs_type.cameras}
+    return obs_type.observe(frames, gt, observation.track)  # type: ignore[arg-type]

@@ -1,0 +1,169 @@
+"""The agents by name, and one hyper-parameter dataclass per algorithm (a docstring per field)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivelab.errors import ConfigError, UnknownNameError
+
+
+@dataclass(frozen=True)
+class QLearningConfig:
+    """Tabular Q-learning (§5.1) on a discretised (d, φ, κ, v) state (κ: the lane's curvature ahead)."""
+
+    alpha: float = 0.2  #: learning rate of the Bellman update Q ← Q + α (target − Q)
+    gamma: float = 0.98  #: discount factor λ of the paper's Bellman equation
+    eps_start: float = 1.0  #: ε of ε-greedy at step 0
+    eps_final: float = 0.05  #: ε after ``eps_fraction`` of the steps (then constant)
+    eps_fraction: float = 0.5  #: share of the training steps over which ε decays linearly
+    d_edges_m: tuple[float, ...] = (-0.6, -0.3, -0.12, 0.0, 0.12, 0.3, 0.6)  #: bin edges of d (m), left +
+    phi_edges_rad: tuple[float, ...] = (-0.2, -0.08, -0.03, 0.0, 0.03, 0.08, 0.2)  #: bin edges of φ (rad)
+    v_edges_mps: tuple[float, ...] = (1.5, 3.0)  #: bin edges of v (m/s) (its cruise speeds: 2.2 and 4.5 m/s)
+    kappa_edges_inv_m: tuple[float, ...] = (-0.045, -0.025, -0.01, 0.01, 0.025, 0.045)  #: bin edges of κ (1/m, left +); () = no κ
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """DQN (§5.2, Mnih et al. 2015) as Stable-Baselines3 runs it, with Double DQN as an option."""
+
+    learning_rate: float = 1e-4  #: Adam's step size
+    buffer_size: int = 50_000  #: replay capacity in transitions (checked against the memory before allocation)
+    learning_starts: int = 1_000  #: env steps of random actions before the first update
+    batch_size: int = 32  #: transitions per gradient step
+    gamma: float = 0.99  #: discount factor
+    train_freq: int = 4  #: env steps (per env) between updates
+    gradient_steps: int = 1  #: gradient steps per update
+    target_update_interval: int = 1_000  #: K: env steps between copies θ⁻ ← θ of the target network
+    exploration_fraction: float = 0.3  #: share of the run over which ε decays linearly
+    exploration_initial_eps: float = 1.0  #: ε at step 0
+    exploration_final_eps: float = 0.05  #: ε after the decay
+    max_grad_norm: float = 10.0  #: gradient clipping (global L2 norm); the loss is Huber's
+    double_dqn: bool = True  #: y = r + γ Q(s', argmax_a' Q(s', a'; θ); θ⁻) instead of max_a' Q(s', a'; θ⁻)
+    net_arch: tuple[int, ...] = (256,)  #: hidden fully connected layers after the features (then the output layer)
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC (Haarnoja et al. 2018) for the continuous (acc, steer, brake) action — the paper's DDPG comparison."""
+
+    learning_rate: float = 3e-4  #: Adam's step size (actor, critics and temperature)
+    buffer_size: int = 100_000  #: replay capacity in transitions
+    learning_starts: int = 1_000  #: env steps of random actions before the first update
+    batch_size: int = 256  #: transitions per gradient step
+    gamma: float = 0.99  #: discount factor
+    tau: float = 0.005  #: Polyak factor of the target critics
+    train_freq: int = 1  #: env steps (per env) between updates
+    gradient_steps: int = 1  #: gradient steps per update
+    net_arch: tuple[int, ...] = (256, 256)  #: hidden layers of actor and critics
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """An agent: its algorithm, the LaneFollow-v0 observation it sees, its network and defaults."""
+
+    name: str
+    algorithm: str  #: "qlearning", "dqn" or "sac"
+    description: str
+    vf: str  #: LaneFollow-v0's visual features (``pretrained`` is ``image`` at the rig's size plus PilotNet's preprocessing)
+    extractor: str | None  #: a key of :data:`drivelab.rl.networks.EXTRACTORS`
+    hyper: Any  #: QLearningConfig | DQNConfig | SACConfig
+    default_steps: int
+    env_overrides: tuple[tuple[str, Any], ...] = field(default_factory=tuple)  #: EnvConfig fields changed for this agent
+    image_size: tuple[int, int] = (84, 84)
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The keywords of :func:`drivelab.envs.lane_follow_config` for this agent."""
+        vf = "image" if self.vf == "pretrained" else self.vf
+        kw: dict[str, Any] = {"vf": vf, **dict(self.env_overrides)}
+        if vf == "image":
+            kw["image_size"] = (320, 160) if self.vf == "pretrained" else self.image_size
+        return kw
+
+
+#: Q-learning's steering values: finer near 0; 0.1, 0.25, 0.4, 0.6 steer curves of radius 62, 24, 15, 10 m
+QLEARN_STEERING = (-0.6, -0.4, -0.25, -0.1, 0.0, 0.1, 0.25, 0.4, 0.6)
+#: how far ahead (m) Q-learning reads the lane's curvature κ (about 0.7 s at the 10 mph limit)
+QLEARN_CURVATURE_AHEAD_M = (3.0,)
+#: Q-learning's cruise speeds: 5 and 10 mph (LaneFollow-v0's speed limit)
+QLEARN_SPEEDS_MPS = (2.2352, 4.4704)
+
+AGENTS: dict[str, AgentSpec] = {
+    a.name: a
+    for a in (
+        AgentSpec(
+            "qlearning",
+            "qlearning",
+            "tabular Q-learning on discretised (d, φ, κ ahead, v); 9 steering × 2 cruise speeds (5, 10 mph)",
+            "waypoints",
+            None,
+            QLearningConfig(),
+            150_000,
+            (
+                ("waypoints", 0),
+                ("curvature_ahead_m", QLEARN_CURVATURE_AHEAD_M),
+                ("action", "cruise"),
+                ("steering_values", QLEARN_STEERING),
+                ("speed_values_mps", QLEARN_SPEEDS_MPS),
+            ),
+        ),
+        AgentSpec(
+            "dqn-waypoints",
+            "dqn",
+            "DQN on 10 lane-center waypoints + (v, d, φ)",
+            "waypoints",
+            "vector",
+            DQNConfig(net_arch=(256, 256), learning_rate=5e-4, buffer_size=100_000, exploration_fraction=0.2),
+            100_000,
+        ),
+        AgentSpec(
+            "dqn-flatten",
+            "dqn",
+            "DQN on the center image as 11×11 gray values + (v, d, φ) (the paper's DQN)",
+            "flatten",
+            "vector",
+            DQNConfig(net_arch=(256, 256)),
+            200_000,
+        ),
+        AgentSpec(
+            "dqn-cnn",
+            "dqn",
+            "DQN-CNN: the paper's 3-conv network on the 84×84 center image + (v, d, φ)",
+            "image",
+            "paper_cnn",
+            DQNConfig(buffer_size=50_000, learning_starts=2_000),
+            200_000,
+        ),
+        AgentSpec(
+            "dqn-pre-cnn",
+            "dqn",
+            "DQN on a cloned PilotNet's conv trunk (frozen; --pretrained MODEL_DIR) + (v, d, φ)",
+            "pretrained",
+            "pilotnet",
+            DQNConfig(buffer_size=20_000, learning_starts=1_000, exploration_fraction=0.2),
+            20_000,
+        ),
+        AgentSpec(
+            "sac",
+            "sac",
+            "SAC, continuous (acc, steer, brake), on waypoints + (v, d, φ)",
+            "waypoints",
+            "vector",
+            SACConfig(),
+            100_000,
+            (("action", "continuous"),),
+        ),
+    )
+}
+
+
+def agent_spec(name: str) -> AgentSpec:
+    if name not in AGENTS:
+        raise UnknownNameError("agent", name, sorted(AGENTS))
+    return AGENTS[name]
+
+
+def check_positive_int(what: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{what} must be an integer >= 1, got {value!r}")
+    return value

@@ -1,0 +1,499 @@
+"""``drivelab rl train``: train an agent into a run folder, with checkpoints, resume and a learning curve.
+
+One folder per run (see :mod:`drivelab.rl.checkpoint` for its files). A run resumed with
+``--resume`` continues from its last checkpoint with the same step count, ε schedule, target
+network, optimizer moments and (unless ``--no-replay``) replay buffer; the episode in progress
+at the interruption is lost, and RNG streams restart from the seed and the step count.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivelab.errors import ConfigError, IncompatibleModelError
+from drivelab.rl.agents import AgentSpec, QLearningConfig, agent_spec, check_positive_int
+from drivelab.rl.checkpoint import (
+    RUN_FORMAT,
+    RUN_VERSION,
+    load_optimizer,
+    load_replay,
+    load_tensors,
+    optimizer_tensors,
+    read_run,
+    save_replay,
+    save_tensors,
+    write_json,
+)
+
+CURVE_FIELDS = ("env_steps", "wall_s", "episode", "return", "length", "progress_m", "lap_fraction", "laps", "end_reason", "track")
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """One ``drivelab rl train`` call."""
+
+    agent: str  #: a key of :data:`drivelab.rl.agents.AGENTS`
+    out: Path  #: the run folder
+    steps: int | None = None  #: total env steps of the run (None: the agent's default)
+    n_envs: int = 2  #: parallel envs (subprocesses), so both cores work
+    seed: int = 0
+    resume: bool = False
+    env_id: str | None = None  #: a foreign gymnasium id (e.g. CarRacing-v3) instead of LaneFollow-v0
+    pretrained: str | None = None  #: dqn-pre-cnn: the cloned model folder
+    freeze: bool = True  #: dqn-pre-cnn: keep the trunk fixed
+    buffer_size: int | None = None  #: replay capacity (None: the agent's default)
+    checkpoint_every: int = 10_000  #: env steps between checkpoints
+    save_replay: bool = True
+    progress: bool = True
+    stop_after: int | None = None  #: stop (checkpointed, resumable) once the run reaches this many env steps: time-boxed runs, tests
+    env_overrides: tuple[tuple[str, Any], ...] = ()  #: EnvConfig fields for LaneFollow-v0 (e.g. a fixed easy track in tests)
+    torch_threads: int = 1  #: torch intra-op threads of the learner: 1 is fastest for these small networks (7x on a busy 2-core machine)
+
+
+def _describe_space(space: Any) -> Any:
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Dict):
+        return {k: _describe_space(s) for k, s in space.spaces.items()}
+    if isinstance(space, gym.spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n)}
+    return {"type": type(space).__name__, "shape": list(space.shape), "dtype": str(space.dtype)}
+
+
+def _hyper(spec: AgentSpec, opts: TrainOptions) -> Any:
+    h = spec.hyper
+    if opts.buffer_size is not None and hasattr(h, "buffer_size"):
+        h = dataclasses.replace(h, buffer_size=check_positive_int("--buffer", opts.buffer_size))
+    return h
+
+
+class CurveWriter:
+    """learning_curve.csv, one row per episode (appended on resume), and its plot."""
+
+    def __init__(self, out: Path, resume: bool) -> None:
+        self.path = out / "learning_curve.csv"
+        if not resume or not self.path.exists():
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(CURVE_FIELDS)
+        self.rows = read_curve(self.path)
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        with self.path.open("a", newline="") as f:
+            csv.writer(f).writerow([row[k] for k in CURVE_FIELDS])
+
+    def recent(self, key: str, n: int = 10) -> float:
+        vals = [float(r[key]) for r in self.rows[-n:]]
+        return float(np.mean(vals)) if vals else float("nan")
+
+
+def read_curve(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_curve(csv_path)
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharey="row")
+    if rows:
+        steps = np.array([float(r["env_steps"]) for r in rows])
+        wall = np.array([float(r["wall_s"]) for r in rows]) / 60
+        for i, (key, label) in enumerate((("return", "episode return"), ("lap_fraction", "lap completed (fraction)"))):
+            y = np.array([float(r[key]) for r in rows])
+            k = max(1, min(20, len(y) // 5))
+            smooth = np.convolve(y, np.ones(k) / k, mode="valid")
+            for j, (x, xlabel) in enumerate(((steps, "env steps"), (wall, "wall time (min)"))):
+                ax = axes[i, j]
+                ax.plot(x, y, ".", ms=3, alpha=0.35, color="tab:blue")
+                ax.plot(x[k - 1 :], smooth, color="tab:red", lw=1.5, label=f"mean of {k}")
+                ax.set_xlabel(xlabel)
+                ax.set_ylabel(label)
+                ax.grid(alpha=0.3)
+        axes[0, 0].legend(loc="lower right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+
+
+def _run_meta(spec: AgentSpec, opts: TrainOptions, hyper: Any, steps: int, obs_space: Any, act_space: Any) -> dict[str, Any]:
+    return {
+        "format": RUN_FORMAT,
+        "version": RUN_VERSION,
+        "agent": spec.name,
+        "algorithm": spec.algorithm,
+        "env_id": opts.env_id or "drivelab/LaneFollow-v0",
+        "foreign_env": opts.env_id is not None,
+        "env_kwargs": spec.env_kwargs(),
+        "env_overrides": dict(opts.env_overrides),
+        "seed": opts.seed,
+        "n_envs": opts.n_envs,
+        "total_steps": steps,
+        "pretrained": opts.pretrained,
+        "freeze": opts.freeze,
+        "hyper": dataclasses.asdict(hyper),
+        "observation_space": _describe_space(obs_space),
+        "action_space": _describe_space(act_space),
+    }
+
+
+def _check_resume(out: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    old = read_run(out)
+    for key in ("agent", "env_id", "env_kwargs", "observation_space", "action_space"):
+        if json_norm(old.get(key)) != json_norm(meta.get(key)):
+            raise IncompatibleModelError(
+                f"{out}: cannot resume: the run was trained with {key} = {old.get(key)!r}, this call gives {meta.get(key)!r}"
+            )
+    if not (out / "checkpoint" / "state.json").is_file():
+        raise IncompatibleModelError(f"{out}: cannot resume: no checkpoint yet (checkpoint/state.json is missing)")
+    return old
+
+
+def json_norm(x: Any) -> Any:
+    import json
+
+    from drivelab.rl.checkpoint import _jsonable
+
+    return json.loads(json.dumps(x, default=_jsonable))
+
+
+def train(opts: TrainOptions) -> dict[str, Any]:
+    """Train (or resume) a run; returns the final state (steps, episodes, wall time, ...)."""
+    spec = agent_spec(opts.agent)
+    steps = check_positive_int("--steps", opts.steps if opts.steps is not None else spec.default_steps)
+    check_positive_int("--envs", opts.n_envs)
+    if spec.vf == "pretrained" and not opts.pretrained and not opts.resume:
+        raise ConfigError(f"agent {spec.name} needs --pretrained MODEL_DIR (a model folder from drivelab train)")
+    if opts.env_id is not None and spec.algorithm == "qlearning":
+        raise ConfigError("qlearning runs on drivelab/LaneFollow-v0 only (it needs the driving features d, φ, v)")
+    out = Path(opts.out)
+    if not opts.resume and (out / "run.json").exists():
+        raise ConfigError(f"{out} already holds a run; use --resume to continue it or another --out")
+    if opts.resume and not out.exists():
+        read_run(out)  # the clear "no such run folder" error
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "checkpoint").mkdir(exist_ok=True)
+    if spec.algorithm == "qlearning":
+        return _train_qlearning(spec, opts, steps, out)
+    return _train_sb3(spec, opts, steps, out)
+
+
+# --- Stable-Baselines3 agents --------------------------------------------------------------------
+def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dict[str, Any]:
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    from drivelab.rl.dqn import build_model, replay_bytes
+    from drivelab.rl.envs import make_vec_env
+
+    hyper = _hyper(spec, opts)
+    pretrained = opts.pretrained
+    if opts.resume:
+        pretrained = None  # the trunk's weights come from the checkpoint
+        prev = read_run(out)
+        if prev.get("n_envs") != opts.n_envs:
+            raise IncompatibleModelError(f"{out}: cannot resume with --envs {opts.n_envs}: the run used --envs {prev.get('n_envs')}")
+    features_from = None
+    if spec.vf == "pretrained" and opts.env_id is None:
+        if opts.resume and bool(read_run(out).get("freeze", True)) != opts.freeze:
+            raise IncompatibleModelError(f"{out}: cannot resume: the run was trained with freeze = {read_run(out).get('freeze')}")
+        if opts.freeze:  # the frozen trunk's features come from a copy of the cloned model kept in the run folder
+            features_from = str(_copy_pretrained(opts.pretrained, out) if not opts.resume else out / PRETRAINED_DIR)
+    env = make_vec_env(spec, opts.n_envs, opts.seed, opts.env_id, features_from=features_from, **dict(opts.env_overrides))
+    try:
+        model = build_model(spec, env, opts.seed, hyper, pretrained=pretrained, freeze=opts.freeze)
+        meta = _run_meta(spec, opts, hyper, steps, model.observation_space, model.action_space)
+        state: dict[str, Any] = {"num_timesteps": 0, "episodes": 0, "wall_s": 0.0, "learner_s": 0.0}
+        if opts.resume:
+            old = _check_resume(out, meta)
+            meta["total_steps"] = max(steps, int(old.get("total_steps", steps)))
+            steps = meta["total_steps"]
+            state = load_sb3_checkpoint(model, out / "checkpoint")
+        else:
+            write_json(out / "run.json", meta)
+        curve = CurveWriter(out, opts.resume)
+        learner = {"s": float(state.get("learner_s", 0.0))}
+        train_fn = model.train
+
+        def timed_train(*a: Any, **kw: Any) -> None:  # the learner's share of the time
+            t = time.perf_counter()
+            train_fn(*a, **kw)
+            learner["s"] += time.perf_counter() - t
+
+        model.train = timed_train  # type: ignore[method-assign]
+
+        start_wall, wall0 = time.perf_counter(), float(state.get("wall_s", 0.0))
+        episodes = {"n": int(state.get("episodes", 0))}
+        returns = np.zeros(opts.n_envs)
+        lengths = np.zeros(opts.n_envs, int)
+        bar = tqdm(total=steps, initial=model.num_timesteps, unit="step", disable=not opts.progress, dynamic_ncols=True, desc=spec.name)
+        next_ckpt = {"at": (model.num_timesteps // opts.checkpoint_every + 1) * opts.checkpoint_every}
+
+        def snapshot() -> dict[str, Any]:
+            return {
+                "num_timesteps": int(model.num_timesteps),
+                "episodes": episodes["n"],
+                "wall_s": wall0 + time.perf_counter() - start_wall,
+                "learner_s": learner["s"],
+                "replay_bytes": replay_bytes(model.observation_space, model.action_space, hyper.buffer_size, opts.n_envs),
+            }
+
+        def checkpoint() -> None:
+            save_sb3_checkpoint(model, out / "checkpoint", snapshot(), opts.save_replay)
+            plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} (seed {opts.seed})")
+
+        class Progress(BaseCallback):
+            def _on_step(self) -> bool:
+                rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+                returns[:] += rewards
+                lengths[:] += 1
+                for i, done in enumerate(dones):
+                    if done:
+                        info = infos[i]
+                        episodes["n"] += 1
+                        length_m = info.get("track_length_m") or math.nan
+                        progress = float(info.get("progress_m", math.nan))
+                        curve.add(
+                            {
+                                "env_steps": int(model.num_timesteps),
+                                "wall_s": round(wall0 + time.perf_counter() - start_wall, 2),
+                                "episode": episodes["n"],
+                                "return": round(float(returns[i]), 4),
+                                "length": int(lengths[i]),
+                                "progress_m": round(progress, 2),
+                                "lap_fraction": round(progress / length_m, 4),
+                                "laps": int(info.get("lap", 0)),
+                                "end_reason": info.get("end_reason") or "",
+                                "track": info.get("track", ""),
+                            }
+                        )
+                        returns[i], lengths[i] = 0.0, 0
+                bar.update(len(dones))
+                if episodes["n"]:
+                    eps = getattr(model, "exploration_rate", None)
+                    bar.set_postfix_str(
+                        f"return {curve.recent('return'):.1f}  lap {curve.recent('lap_fraction'):.0%}"
+                        + (f"  ε {eps:.2f}" if eps is not None else ""),
+                        refresh=False,
+                    )
+                if model.num_timesteps >= next_ckpt["at"]:
+                    next_ckpt["at"] += opts.checkpoint_every
+                    checkpoint()
+                if opts.stop_after is not None and model.num_timesteps >= opts.stop_after:
+                    model._on_step()  # SB3 skips it for the step a callback stops at: keep target sync and ε in step
+                    return False
+                return True
+
+        remaining = steps - model.num_timesteps
+        try:
+            if remaining > 0:
+                torch.set_num_threads(check_positive_int("--threads", opts.torch_threads))
+                model.learn(total_timesteps=remaining, callback=Progress(), reset_num_timesteps=not opts.resume)
+        except KeyboardInterrupt:
+            checkpoint()
+            bar.close()
+            raise
+        bar.close()
+        checkpoint()
+        return snapshot()
+    finally:
+        env.close()
+
+
+PRETRAINED_DIR = "pretrained"  #: in a run folder: the cloned model whose frozen trunk makes a dqn-pre-cnn agent's features
+
+
+def _copy_pretrained(model_dir: str | None, out: Path) -> Path:
+    import shutil
+
+    from drivelab.cloning.card import CARD_NAME, WEIGHTS_NAME
+    from drivelab.cloning.train import load_model
+
+    if model_dir is None:
+        raise ConfigError("a pretrained agent needs --pretrained MODEL_DIR (a model folder from drivelab train)")
+    load_model(model_dir)  # a clear error for a folder that is not a model
+    dst = out / PRETRAINED_DIR
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in (CARD_NAME, WEIGHTS_NAME):
+        shutil.copy2(Path(model_dir) / name, dst / name)
+    return dst
+
+
+def save_sb3_checkpoint(model: Any, ckpt: Path, state: dict[str, Any], with_replay: bool) -> None:
+    tensors = dict(model.policy.state_dict())
+    opt_tensors: dict[str, Any] = {}
+    opt_meta: dict[str, Any] = {}
+    for name, opt in _optimizers(model).items():
+        t, m = optimizer_tensors(name, opt)
+        opt_tensors.update(t)
+        opt_meta[name] = m
+    if getattr(model, "log_ent_coef", None) is not None:
+        tensors["sac.log_ent_coef"] = model.log_ent_coef.detach()
+    save_tensors(tensors, ckpt / "model.safetensors")
+    save_tensors(opt_tensors, ckpt / "optimizers.safetensors") if opt_tensors else None
+    state = dict(
+        state,
+        n_updates=int(model._n_updates),
+        n_calls=int(getattr(model, "_n_calls", 0)),
+        exploration_rate=float(getattr(model, "exploration_rate", 0.0)),
+        optimizers=opt_meta,
+        replay=bool(with_replay and model.replay_buffer is not None),
+    )
+    if state["replay"]:
+        save_replay(model.replay_buffer, ckpt / "replay.npz")
+    write_json(ckpt / "state.json", state)
+
+
+def _optimizers(model: Any) -> dict[str, Any]:
+    if hasattr(model, "q_net"):
+        return {"policy": model.policy.optimizer}
+    opts = {"actor": model.actor.optimizer, "critic": model.critic.optimizer}
+    if getattr(model, "ent_coef_optimizer", None) is not None:
+        opts["ent_coef"] = model.ent_coef_optimizer
+    return opts
+
+
+def load_policy_weights(model: Any, ckpt: Path) -> dict[str, Any]:
+    """Load a checkpoint's weights into a freshly built model; a model of another shape is refused clearly."""
+    import json
+
+    tensors = load_tensors(ckpt / "model.safetensors")
+    log_ent = tensors.pop("sac.log_ent_coef", None)
+    own = model.policy.state_dict()
+    bad = sorted(set(own) ^ set(tensors)) + [k for k in own if k in tensors and own[k].shape != tensors[k].shape]
+    if bad:
+        raise IncompatibleModelError(f"{ckpt}: the checkpoint does not fit this agent's network (first mismatch: {bad[0]})")
+    model.policy.load_state_dict(tensors)
+    if log_ent is not None and getattr(model, "log_ent_coef", None) is not None:
+        with __import__("torch").no_grad():
+            model.log_ent_coef.copy_(log_ent)
+    return json.loads((ckpt / "state.json").read_text())
+
+
+def load_sb3_checkpoint(model: Any, ckpt: Path) -> dict[str, Any]:
+    state = load_policy_weights(model, ckpt)
+    if (ckpt / "optimizers.safetensors").exists():
+        opt_tensors = load_tensors(ckpt / "optimizers.safetensors")
+        for name, opt in _optimizers(model).items():
+            if name in state["optimizers"]:
+                load_optimizer(name, opt, opt_tensors, state["optimizers"][name])
+    model.num_timesteps = int(state["num_timesteps"])
+    model._n_updates = int(state["n_updates"])
+    if hasattr(model, "_n_calls"):
+        model._n_calls = int(state["n_calls"])
+    if hasattr(model, "exploration_rate"):
+        model.exploration_rate = float(state["exploration_rate"])
+    if state.get("replay") and (ckpt / "replay.npz").exists():
+        load_replay(model.replay_buffer, ckpt / "replay.npz")
+    return state
+
+
+# --- tabular Q-learning --------------------------------------------------------------------------
+def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dict[str, Any]:
+    from safetensors.numpy import load_file, save_file
+    from tqdm import tqdm
+
+    from drivelab.rl.envs import make_lane_follow
+    from drivelab.rl.qlearning import QTable, StateGrid, bellman_update, epsilon
+
+    cfg: QLearningConfig = spec.hyper
+    env = make_lane_follow(spec, **dict(opts.env_overrides))
+    grid = StateGrid.of(cfg)
+    table = QTable(grid.n_states, int(env.action_space.n))
+    meta = _run_meta(spec, opts, cfg, steps, env.observation_space, env.action_space)
+    state: dict[str, Any] = {"num_timesteps": 0, "episodes": 0, "wall_s": 0.0, "learner_s": 0.0}
+    ckpt = out / "checkpoint"
+    if opts.resume:
+        old = _check_resume(out, meta)
+        meta["total_steps"] = steps = max(steps, int(old.get("total_steps", steps)))
+        import json
+
+        state = json.loads((ckpt / "state.json").read_text())
+        q = load_file(str(ckpt / "qtable.safetensors"))["q"]
+        if q.shape != table.q.shape:
+            raise IncompatibleModelError(f"{ckpt}: Q-table of shape {q.shape}, this agent needs {table.q.shape}")
+        table.q[:] = q
+    else:
+        write_json(out / "run.json", meta)
+    rng = np.random.default_rng([opts.seed, int(state["num_timesteps"])])
+    curve = CurveWriter(out, opts.resume)
+    step, episodes = int(state["num_timesteps"]), int(state["episodes"])
+    wall0, t0, learner = float(state["wall_s"]), time.perf_counter(), float(state.get("learner_s", 0.0))
+
+    def snapshot() -> dict[str, Any]:
+        return {
+            "num_timesteps": step,
+            "episodes": episodes,
+            "wall_s": wall0 + time.perf_counter() - t0,
+            "learner_s": learner,
+            "exploration_rate": epsilon(cfg, step, steps),
+            "replay_bytes": 0,
+        }
+
+    def checkpoint() -> None:
+        save_file({"q": table.q}, str(ckpt / "qtable.safetensors"))
+        write_json(ckpt / "state.json", snapshot())
+        plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} (seed {opts.seed})")
+
+    bar = tqdm(total=steps, initial=step, unit="step", disable=not opts.progress, dynamic_ncols=True, desc=spec.name)
+    obs, info = env.reset(seed=opts.seed + episodes)
+    s = grid.index_obs(obs)
+    ret, length = 0.0, 0
+    try:
+        while step < (steps if opts.stop_after is None else min(steps, opts.stop_after)):
+            a = table.act(s, epsilon(cfg, step, steps), rng)
+            obs, r, term, trunc, info = env.step(a)
+            s2 = grid.index_obs(obs)
+            tl = time.perf_counter()
+            bellman_update(table.q, s, a, r, s2, term, cfg.alpha, cfg.gamma)
+            learner += time.perf_counter() - tl
+            s, ret, length, step = s2, ret + r, length + 1, step + 1
+            bar.update(1)
+            if term or trunc:
+                episodes += 1
+                progress = float(info["progress_m"])
+                curve.add(
+                    {
+                        "env_steps": step,
+                        "wall_s": round(wall0 + time.perf_counter() - t0, 2),
+                        "episode": episodes,
+                        "return": round(ret, 4),
+                        "length": length,
+                        "progress_m": round(progress, 2),
+                        "lap_fraction": round(progress / info["track_length_m"], 4),
+                        "laps": int(info["lap"]),
+                        "end_reason": info["end_reason"] or "",
+                        "track": info["track"],
+                    }
+                )
+                bar.set_postfix_str(
+                    f"return {curve.recent('return'):.1f}  lap {curve.recent('lap_fraction'):.0%}  ε {epsilon(cfg, step, steps):.2f}",
+                    refresh=False,
+                )
+                obs, info = env.reset()
+                s, ret, length = grid.index_obs(obs), 0.0, 0
+            if step % opts.checkpoint_every == 0:
+                checkpoint()
+    except KeyboardInterrupt:
+        checkpoint()
+        bar.close()
+        raise
+    bar.close()
+    checkpoint()
+    return snapshot()

@@ -1,0 +1,74 @@
+"""The two-stage warning: before the protective field for an obstacle dead ahead, not for one on the shoulder."""
+
+from __future__ import annotations
+
+import pytest
+
+from drivelab.driving import drive
+from drivelab.driving.agv import (
+    GroundTruthEstimator,
+    ObstacleEstimate,
+    WarningConfig,
+    WarningLogic,
+    WarningPart,
+    driving_score,
+    run_scenario,
+)
+from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.sim.expert import ExpertConfig
+from drivelab.sim.scenario import Obstacle, Scenario
+from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.sim.world import WorldConfig
+from drivelab.types import MPH_TO_MPS
+
+CFG = SimConfig(world=WorldConfig(scenery=False))
+
+
+def test_fields_grow_with_speed_and_the_warning_comes_before_the_stop() -> None:
+    cfg = WarningConfig()
+    assert cfg.protective_field_m(0.0) == pytest.approx(cfg.protective_margin_m)
+    assert cfg.protective_field_m(8.0) > cfg.protective_field_m(4.0) > cfg.protective_field_m(0.0)
+    assert cfg.warning_field_m(4.0) > cfg.protective_field_m(4.0)
+    logic, v, dt = WarningLogic(cfg), 4.0, 1 / 30
+    states, d, t = [], 30.0, 0.0
+    while d > 0.5:
+        states.append((d, logic.update(ObstacleEstimate(True, d), v, t)))
+        d, t = d - v * dt, t + dt
+    first_warn = next(x for x, s in states if s == "warning")
+    first_stop = next(x for x, s in states if s == "stop")
+    assert first_warn / v == pytest.approx(cfg.ttc_warn_s, abs=0.05)  # 2.4 s at 4 m/s: the time to collision triggers
+    assert first_stop == pytest.approx(cfg.protective_field_m(v), abs=v * dt + 1e-6)
+    assert first_warn > first_stop
+    assert WarningLogic(cfg).update(ObstacleEstimate(False), v, 0.0) == "clear"
+
+
+def _warned(sim: Simulator, obstacle: Obstacle) -> WarningPart:
+    part = WarningPart(GroundTruthEstimator())
+    pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=9.0))
+    drive(sim, pilot, laps=None, max_seconds=25.0, parts=[part], scenario=Scenario("one", (obstacle,), route_m=90.0), progress=False)
+    return part
+
+
+def test_an_obstacle_dead_ahead_is_warned_before_the_protective_field_and_one_on_the_shoulder_is_not() -> None:
+    sim = Simulator(10008, CFG)
+    lane, half = sim.track.lane_offset_m, sim.track.road_half_width_m
+    ahead = _warned(sim, Obstacle("box", 60.0, lane))
+    assert ahead.missed == [] and ahead.false_warnings == 0
+    assert ahead.lead_s[0] >= 2.1
+    first = ahead.events[0]
+    assert first.state == "warning" and first.distance_m > WarningConfig().protective_field_m(9.0 * MPH_TO_MPS)
+    side = _warned(sim, Obstacle("box", 60.0, -half - 1.0))
+    assert side.events == [] and side.lead_s == {} and side.false_warnings == 0
+
+
+def test_warning_metrics_over_a_scenario_run() -> None:
+    sim = Simulator(10009, CFG)
+    run, _ = run_scenario(sim, AvoidingExpertPilot(ExpertConfig(speed_mph=9.0)), "lane_blocked", 8, 9.0 * MPH_TO_MPS)
+    assert run.missed == 0 and run.lead_times_s and min(run.lead_times_s) >= 2.1
+    quiet, _ = run_scenario(sim, AvoidingExpertPilot(ExpertConfig(speed_mph=9.0)), "shoulder", 8, 9.0 * MPH_TO_MPS)
+    assert quiet.false_warnings == 0 and quiet.lead_times_s == [] and quiet.unnecessary_stops == 0
+
+
+def test_the_driving_score_multiplies_completion_by_the_carla_penalties() -> None:
+    assert driving_score(100.0, {}) == 100.0
+    assert driving_score(80.0, {"stopped_car": 1, "cone": 2}) == pytest.approx(80.0 * 0.60 * 0.65**2)
