@@ -96,9 +96,16 @@ def run(model_dir: str, n_frames: int, warmup: int) -> dict:
         t2 = time.perf_counter()
         decode_s.append(t1 - t)
         act_s.append(t2 - t1)
-    return {"server": stats_ms(server_s), "round_trip": stats_ms(round_trip), "jpeg_decode": stats_ms(decode_s),
-            "pilot_act": stats_ms(act_s), "backend": getattr(getattr(pilot, "model", None), "backend", "?"),
-            "jpeg_bytes_mean": float(np.mean([len(j) for j in jpegs])), "frames": n_frames, "warmup": warmup}
+    return {
+        "server": stats_ms(server_s),
+        "round_trip": stats_ms(round_trip),
+        "jpeg_decode": stats_ms(decode_s),
+        "pilot_act": stats_ms(act_s),
+        "backend": getattr(getattr(pilot, "model", None), "backend", "?"),
+        "jpeg_bytes_mean": float(np.mean([len(j) for j in jpegs])),
+        "frames": n_frames,
+        "warmup": warmup,
+    }
 
 
 def main() -> None:
@@ -113,11 +120,17 @@ def main() -> None:
         model = args.model or train_tiny_model(tmp)
         result = run(model, args.frames, args.warmup)
     result.update({"machine": platform.machine(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d")})
-    print(f"\nbridge latency over {args.frames} frames (after {args.warmup} warm-up), inference backend {result['backend']}, "
-          f"JPEG {result['jpeg_bytes_mean'] / 1024:.1f} kB")
+    print(
+        f"\nbridge latency over {args.frames} frames (after {args.warmup} warm-up), inference backend {result['backend']}, "
+        f"JPEG {result['jpeg_bytes_mean'] / 1024:.1f} kB"
+    )
     print(f"{'':36s} {'median ms':>9s} {'p99 ms':>7s}")
-    for key, label in (("server", "server: received -> reply sent"), ("round_trip", "client round trip"),
-                       ("jpeg_decode", "  JPEG decode (no socket)"), ("pilot_act", "  pilot.act: preprocess + infer")):
+    for key, label in (
+        ("server", "server: received -> reply sent"),
+        ("round_trip", "client round trip"),
+        ("jpeg_decode", "  JPEG decode (no socket)"),
+        ("pilot_act", "  pilot.act: preprocess + infer"),
+    ):
         print(f"{label:36s} {result[key]['median_ms']:9.2f} {result[key]['p99_ms']:7.2f}")
     target = result["server"]["median_ms"] <= 5.0
     print(f"target: server median <= 5 ms: {'met' if target else 'NOT met'}")

@@ -163,23 +163,34 @@ def plot(results: list[dict[str, Any]], path: Path, tracks: str, target: float) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     for r in results:
         ev = r["evaluations"]
-        x = [0] + [e["env_steps"] / 1e3 for e in ev]
-        label = f"{r['agent']} ({eval_label(r)}; {r['train_wall_s'] / 60:.0f} min)"
-        (line,) = axes[1].plot(x, [0] + [e["autonomy_pct"] for e in ev], "o-", ms=4, label=label)
-        if "lap" in eval_label(r):
-            axes[0].plot(x, [0] + [e["clean_laps_pct"] for e in ev], "o-", ms=4, color=line.get_color(), label=label)
+        x = [e["env_steps"] / 1e3 for e in ev]
+        laps = "lap" in eval_label(r)
+        label = f"{r['agent']} ({r['train_wall_s'] / 60:.0f} min" + ("" if laps else f"; {eval_label(r)}") + ")"
+        (line,) = axes[1].plot(x, [e["autonomy_pct"] for e in ev], "-", label=label)
+        moving = [(e["env_steps"] / 1e3, e["autonomy_pct"]) for e in ev if e["mean_speed_mph"] >= 1.0]
+        still = [(e["env_steps"] / 1e3, e["autonomy_pct"]) for e in ev if e["mean_speed_mph"] < 1.0]
+        for pts, marker in ((moving, "o"), (still, "x")):
+            if pts:
+                axes[1].plot(*zip(*pts, strict=True), marker, ms=7, color=line.get_color())
+        if laps:
+            axes[0].plot(x, [e["clean_laps_pct"] for e in ev], "o-", ms=5, color=line.get_color(), label=label)
     axes[0].axhline(target, color="gray", ls="--", lw=1)
     axes[0].set_ylabel("clean laps (no intervention), %")
-    axes[1].set_ylabel("autonomy (NVIDIA, 6 s per intervention), %")
+    axes[1].set_ylabel("autonomy %  (x: the car stands still)")
     for ax in axes:
         ax.set_xlabel("env steps (thousands)")
         ax.set_ylim(-3, 103)
+        ax.set_xlim(left=0)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=7)
-    fig.suptitle("LaneFollow-v0, seed 0: held-out tracks during training (> 1 m, off road, collision = intervention)")
+    axes[0].legend(loc="lower right", fontsize=7, title="agent (training wall time)", title_fontsize=7)
+    fig.suptitle(
+        f"LaneFollow-v0, seed 0: held-out tracks {tracks}, one lap each, evaluated during training "
+        "(> 1 m, off road, collision = intervention)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

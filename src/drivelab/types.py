@@ -35,10 +35,16 @@ class Controls:
     brake: float = 0.0
 
     def __post_init__(self) -> None:
+        try:  # one cheap check on the hot path (three Controls per step); the slow one only to name the bad field
+            if math.isfinite(self.throttle + self.steering + self.brake):
+                return
+        except TypeError:
+            pass
         for name in ("throttle", "steering", "brake"):
             value = getattr(self, name)
             if not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):
                 raise ValueError(f"Controls.{name} must be a finite number, got {value!r}")
+        raise ValueError(f"Controls must be finite numbers, got {self!r}")
 
 
 @dataclass(frozen=True)

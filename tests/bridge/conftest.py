@@ -13,8 +13,9 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory):
     from drivelab.cli import main
 
     root = tmp_path_factory.mktemp("bridge_model")
-    assert main(["record", str(root / "data"), "--track", "0", "--seconds", "6", "--noise", "0.1", "--cameras", "center",
-                 "--no-scenery"]) == 0
+    assert (
+        main(["record", str(root / "data"), "--track", "0", "--seconds", "6", "--noise", "0.1", "--cameras", "center", "--no-scenery"]) == 0
+    )
     assert main(["train", str(root / "data"), "--out", str(root / "model"), "--epochs", "1", "--workers", "0"]) == 0
     return root / "model"
 

@@ -193,8 +193,12 @@ def test_connect_against_serve_completes_a_lap(model_dir, tmp_path, capsys):
     """The two commands end to end: ``drivelab serve`` in its own process, ``drivelab connect`` on a 20 m circle (one lap, ~35 s)."""
     from drivelab.cli import main
 
-    serve_proc = subprocess.Popen([sys.executable, "-m", "drivelab", "serve", str(model_dir), "--port", "0"], stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True)
+    serve_proc = subprocess.Popen(
+        [sys.executable, "-m", "drivelab", "serve", str(model_dir), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         first = serve_proc.stdout.readline()
         m = re.search(r"on ws://127\.0\.0\.1:(\d+)/socket\.io/\?EIO=4&transport=websocket", first)

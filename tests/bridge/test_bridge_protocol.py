@@ -34,6 +34,7 @@ def _jpeg(width: int = 320, height: int = 160) -> bytes:
 
 # --- exact packets ----------------------------------------------------------------------------
 
+
 def test_engine_and_socket_packets_of_both_dialects():
     assert p.decode_packet("2") == p.Packet(p.EngineType.PING, data="")
     assert p.decode_packet("2probe").data == "probe"
@@ -99,22 +100,25 @@ def test_image_decoding_is_rgb_and_refuses_other_sizes_without_decoding_them():
     # a forged frame header claiming 65000x65000 pixels is refused from the header alone
     data = bytearray(_jpeg())
     i = data.find(b"\xff\xc0")
-    data[i + 5:i + 9] = (65000).to_bytes(2, "big") * 2
+    data[i + 5 : i + 9] = (65000).to_bytes(2, "big") * 2
     assert p.jpeg_size(bytes(data)) == (65000, 65000)
     with pytest.raises(p.ProtocolError, match="65000x65000"):
         p.decode_image(bytes(data))
 
 
-@pytest.mark.parametrize("payload, kind, words", [
-    ("42[\"telemetry\",{", "json", "invalid JSON"),
-    ('42["telemetry",{"speed":NaN}]', "json", "NaN is not valid JSON"),
-    ("42" + "[" * 5000 + "]" * 5000, "json", "invalid JSON"),
-    ("42[1" + "0" * 5000 + "]", "json", "invalid JSON"),
-    ("9", "engine_type", "unknown Engine.IO packet type"),
-    ("", "empty", "empty"),
-    ("4x", "socket_type", "Socket.IO packet type"),
-    ('451-["telemetry",{"_placeholder":true,"num":0}]', "binary", "binary"),
-])
+@pytest.mark.parametrize(
+    "payload, kind, words",
+    [
+        ('42["telemetry",{', "json", "invalid JSON"),
+        ('42["telemetry",{"speed":NaN}]', "json", "NaN is not valid JSON"),
+        ("42" + "[" * 5000 + "]" * 5000, "json", "invalid JSON"),
+        ("42[1" + "0" * 5000 + "]", "json", "invalid JSON"),
+        ("9", "engine_type", "unknown Engine.IO packet type"),
+        ("", "empty", "empty"),
+        ("4x", "socket_type", "Socket.IO packet type"),
+        ('451-["telemetry",{"_placeholder":true,"num":0}]', "binary", "binary"),
+    ],
+)
 def test_malformed_packets_name_the_problem(payload, kind, words):
     with pytest.raises(p.ProtocolError, match=words) as e:
         p.decode_packet(payload)
@@ -127,22 +131,25 @@ def test_binary_messages_are_refused():
     assert e.value.kind == "binary"
 
 
-@pytest.mark.parametrize("fields, kind, words", [
-    ({"speed": "fast"}, "number", "'speed' is not a number: 'fast'"),
-    ({"speed": "NaN"}, "number", "not a number"),
-    ({"throttle": "inf"}, "number", "not a number"),
-    ({"steering_angle": "1e999"}, "number", "not finite"),
-    ({"speed": "1_000"}, "number", "not a number"),
-    ({"speed": "0x10"}, "number", "not a number"),
-    ({"speed": ""}, "number", "not a number"),
-    ({"speed": True}, "field_type", "must be a string"),
-    ({"speed": None}, "field_type", "must be a string"),
-    ({"speed": [1]}, "field_type", "must be a string"),
-    ({"steering_angle": "400"}, "range", "outside"),
-    ({"speed": "-1e6"}, "range", "outside"),
-    ({"image": "not base64!"}, "base64", "not valid base64"),
-    ({"image": 12}, "field_type", "base64 string"),
-])
+@pytest.mark.parametrize(
+    "fields, kind, words",
+    [
+        ({"speed": "fast"}, "number", "'speed' is not a number: 'fast'"),
+        ({"speed": "NaN"}, "number", "not a number"),
+        ({"throttle": "inf"}, "number", "not a number"),
+        ({"steering_angle": "1e999"}, "number", "not finite"),
+        ({"speed": "1_000"}, "number", "not a number"),
+        ({"speed": "0x10"}, "number", "not a number"),
+        ({"speed": ""}, "number", "not a number"),
+        ({"speed": True}, "field_type", "must be a string"),
+        ({"speed": None}, "field_type", "must be a string"),
+        ({"speed": [1]}, "field_type", "must be a string"),
+        ({"steering_angle": "400"}, "range", "outside"),
+        ({"speed": "-1e6"}, "range", "outside"),
+        ({"image": "not base64!"}, "base64", "not valid base64"),
+        ({"image": 12}, "field_type", "base64 string"),
+    ],
+)
 def test_bad_telemetry_fields_name_the_field_and_value(fields, kind, words):
     payload = _telemetry(base64.b64encode(_jpeg()).decode(), **fields)
     with pytest.raises(p.ProtocolError, match=words) as e:
@@ -158,12 +165,15 @@ def test_missing_fields_and_non_objects():
         p.parse_telemetry(["x"])
 
 
-@pytest.mark.parametrize("data, words", [
-    (b"hello", "not a JPEG"),
-    (b"", "not a JPEG"),
-    (b"\xff\xd8\xff\xe0\x00\x10JFIF", "truncated or corrupt"),
-    (b"\xff\xd8\x00\x00\x00\x00", "corrupt JPEG"),
-])
+@pytest.mark.parametrize(
+    "data, words",
+    [
+        (b"hello", "not a JPEG"),
+        (b"", "not a JPEG"),
+        (b"\xff\xd8\xff\xe0\x00\x10JFIF", "truncated or corrupt"),
+        (b"\xff\xd8\x00\x00\x00\x00", "corrupt JPEG"),
+    ],
+)
 def test_images_that_are_not_jpegs(data, words):
     with pytest.raises(p.ProtocolError, match=words) as e:
         p.decode_image(data)
@@ -212,9 +222,11 @@ def test_loopback_detection_for_the_bind_warning():
 
 # --- fuzzing ----------------------------------------------------------------------------------
 
-json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20),
-                           lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=10), inner, max_size=4),
-                           max_leaves=20)
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=10), inner, max_size=4),
+    max_leaves=20,
+)
 
 
 @FUZZ
@@ -241,8 +253,14 @@ def test_fuzz_packets_with_any_json_payload(prefix, value):
         pass
 
 
-telemetry_fields = st.one_of(st.text(max_size=12), st.floats(), st.integers(), st.none(), st.booleans(),
-                             st.sampled_from(["NaN", "-inf", "Infinity", "1e400", "0,5", "1.5E-07", " 3 ", "+.5", "-0.0000"]))
+telemetry_fields = st.one_of(
+    st.text(max_size=12),
+    st.floats(),
+    st.integers(),
+    st.none(),
+    st.booleans(),
+    st.sampled_from(["NaN", "-inf", "Infinity", "1e400", "0,5", "1.5E-07", " 3 ", "+.5", "-0.0000"]),
+)
 
 
 @FUZZ
@@ -275,7 +293,7 @@ def test_fuzz_any_bytes_as_an_image(data):
 def test_fuzz_corrupted_real_jpegs_never_crash_the_decoder(pos, junk):
     data = bytearray(_jpeg())
     pos = pos % len(data)
-    data[pos:pos + len(junk)] = junk
+    data[pos : pos + len(junk)] = junk
     try:
         img = p.decode_image(bytes(data))
     except p.ProtocolError:
@@ -284,8 +302,11 @@ def test_fuzz_corrupted_real_jpegs_never_crash_the_decoder(pos, junk):
 
 
 @FUZZ
-@given(st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6),
-       st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6), st.booleans())
+@given(
+    st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6),
+    st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6),
+    st.booleans(),
+)
 def test_fuzz_steer_round_trip(steering, throttle, comma):
     name, (payload,) = p.event_of(p.decode_packet(p.encode_steer(steering, throttle, comma)))
     assert name == "steer" and all(isinstance(v, str) for v in payload.values())

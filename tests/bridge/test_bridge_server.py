@@ -101,8 +101,15 @@ def test_current_socketio5_client(model_pilot, jpegs):
         sio.connect(f"http://127.0.0.1:{srv.port}", transports=["websocket"], wait_timeout=5)
         assert sio.connected and sio.get_sid() is not None  # our 40{"sid":...} answered its CONNECT
         for i in range(100):
-            sio.emit("telemetry", {"steering_angle": "0.0000", "throttle": "0.0000", "speed": "5.0000",
-                                   "image": base64.b64encode(jpegs[i % len(jpegs)]).decode()})
+            sio.emit(
+                "telemetry",
+                {
+                    "steering_angle": "0.0000",
+                    "throttle": "0.0000",
+                    "speed": "5.0000",
+                    "image": base64.b64encode(jpegs[i % len(jpegs)]).decode(),
+                },
+            )
             name, data = got.get(timeout=5)
             assert name == "steer" and all(isinstance(v, str) for v in data.values())
             assert -1.0 <= float(data["steering_angle"]) <= 1.0 and float(data["throttle"]) == pytest.approx(pi_throttle(i + 1), abs=1e-6)
@@ -118,6 +125,7 @@ def test_current_socketio5_client(model_pilot, jpegs):
 
 
 # --- malformed input ------------------------------------------------------------------------
+
 
 def _b64(data: bytes) -> str:
     return base64.b64encode(data).decode()
@@ -135,7 +143,7 @@ def _malformed_cases(jpeg: bytes, big_jpeg: bytes) -> list[tuple[str, str | byte
     return [
         ("invalid json", '42["telemetry",{"speed":', True, "json", "invalid JSON"),
         ("nan literal", '42["telemetry",{"speed":NaN}]', True, "json", "NaN is not valid JSON"),
-        ("not an event list", '42{"telemetry":1}', True, "event", "not [\"name\""),
+        ("not an event list", '42{"telemetry":1}', True, "event", 'not ["name"'),
         ("missing fields", ev("telemetry", {"speed": "1.0"}), True, "missing_field", "lacks steering_angle, throttle, image"),
         ("non-numeric string", ev("telemetry", _fields(speed="fast", image=_b64(jpeg))), True, "number", "'speed' is not a number"),
         ("nan string", ev("telemetry", _fields(steering_angle="NaN", image=_b64(jpeg))), True, "number", "not a number: 'NaN'"),
@@ -213,8 +221,12 @@ def _raw_websocket(port: int) -> socket.socket:
     """A websocket handshake by hand, to be able to stop in the middle of a frame."""
     s = socket.create_connection(("127.0.0.1", port), timeout=5)
     key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall((f"GET /socket.io/?EIO=4&transport=websocket HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-               f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    s.sendall(
+        (
+            f"GET /socket.io/?EIO=4&transport=websocket HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         chunk = s.recv(4096)
@@ -248,11 +260,14 @@ def test_client_gone_mid_frame_and_many_connect_disconnect_cycles(server, jpegs,
     assert not [r for r in bridge_log.records if r.levelno >= logging.ERROR], "an abrupt client is not a server error"
 
 
-@pytest.mark.parametrize("path, status", [
-    ("/drive", 404),
-    ("/socket.io/?EIO=5&transport=websocket", 400),
-    ("/socket.io/?EIO=4&transport=polling", 400),
-])
+@pytest.mark.parametrize(
+    "path, status",
+    [
+        ("/drive", 404),
+        ("/socket.io/?EIO=5&transport=websocket", 400),
+        ("/socket.io/?EIO=4&transport=polling", 400),
+    ],
+)
 def test_wrong_endpoints_are_refused_with_http_errors(server, path, status):
     with pytest.raises(InvalidStatus) as e:
         unity(server.port, path)
@@ -317,7 +332,7 @@ def test_speed_limit_control(model_pilot, jpegs):
             ws.send(telemetry(jpegs[0], speed_mph=speed))
             steering, throttle = steer_of(ws.recv(timeout=5))
             limit = 25.0 if speed == 20.0 else 10.0
-            assert throttle == pytest.approx(max(1.0 - steering ** 2 - (speed / limit) ** 2, -1.0), abs=1e-5)
+            assert throttle == pytest.approx(max(1.0 - steering**2 - (speed / limit) ** 2, -1.0), abs=1e-5)
 
 
 def test_status_line_and_recording(model_pilot, jpegs, tmp_path):

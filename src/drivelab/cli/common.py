@@ -68,6 +68,10 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     track = TrackConfig(layout=args.layout, lane_width_m=7.4 if args.layout == "single" else 3.7)
     world = WorldConfig(scenery=not args.no_scenery, shadows=args.shadows, vary_lighting=args.vary_lighting, vary_palette=args.vary_palette)
     name = getattr(args, "scenario", None)
+    if name == "all" and getattr(args, "command", None) != "evaluate":
+        from drivelab.errors import ConfigError
+
+        raise ConfigError("--scenario all is for evaluate (every scenario in turn); name one scenario here")
     if name is not None and name != "all":
         scenario = ScenarioConfig(name, seed=args.scenario_seed)
     elif args.obstacles:

@@ -49,8 +49,8 @@ class ContinuousAction:
         values = action.tolist() if fast else np.asarray(action, np.float64).reshape(-1).tolist()
         if len(values) != 3:
             raise ValueError(f"action must have 3 components (throttle, steering, brake), got shape {np.shape(action)}")
-        t, s, b = (min(max(float(x), -1.0), 1.0) for x in values)  # NaN fails in Controls below
-        return Controls(throttle=max(t, 0.0), steering=s, brake=max(b, 0.0))
+        t, s, b = values  # clipped to [-1, 1]; NaN passes through min/max and fails in Controls
+        return Controls(throttle=min(max(t, 0.0), 1.0), steering=min(max(s, -1.0), 1.0), brake=min(max(b, 0.0), 1.0))
 
 
 @dataclass(frozen=True)

@@ -302,7 +302,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
 
         remaining = steps - model.num_timesteps
         try:
-            if remaining > 0:
+            if remaining > 0 and (opts.stop_after is None or model.num_timesteps < opts.stop_after):
                 torch.set_num_threads(check_positive_int("--threads", opts.torch_threads))
                 model.learn(total_timesteps=remaining, callback=Progress(), reset_num_timesteps=not opts.resume)
         except KeyboardInterrupt:
