@@ -20,6 +20,7 @@ from datetime import datetime, timedelta
 from pathlib import Path
 
 from drivelab._io import atomic_write_bytes
+from drivelab.data.record import drop_partial_row
 from drivelab.data.udacity import IMG_DIR, LOG_NAME, fmt, image_name
 
 log = logging.getLogger("drivelab.bridge")
@@ -34,7 +35,7 @@ class DriveLogWriter:
         self.img_dir.mkdir(parents=True, exist_ok=True)
         self._prefix = str(self.img_dir.resolve()) + os.sep
         log_path = self.out / LOG_NAME
-        _drop_partial_row(log_path)
+        drop_partial_row(log_path)
         self._log = open(log_path, "a", newline="", encoding="utf-8")
         self._csv = csv.writer(self._log, lineterminator="\n")
         self._last_when: datetime | None = None
@@ -89,13 +90,3 @@ class DriveLogWriter:
         self._log.close()
         if self.dropped:
             log.warning("recording: %d frames dropped (the disk did not keep up)", self.dropped)
-
-
-def _drop_partial_row(path: Path) -> None:
-    """A log cut mid-row by a kill ends without a newline: drop that partial row before appending."""
-    if not path.exists() or path.stat().st_size == 0:
-        return
-    with open(path, "rb+") as f:
-        data = f.read()
-        if not data.endswith(b"\n"):
-            f.truncate(data.rfind(b"\n") + 1)

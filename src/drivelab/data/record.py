@@ -51,6 +51,16 @@ def camera_meta(sim: Simulator) -> dict[str, dict]:
     return out
 
 
+def drop_partial_row(path: Path) -> None:
+    """A log cut mid-row by a kill ends without a newline: drop that partial row before appending."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    with open(path, "rb+") as f:
+        data = f.read()
+        if not data.endswith(b"\n"):
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 class Recorder:
     """Writes frames at ``fps`` to a Udacity-style folder (appending); fed by the drive loop's recorder part."""
 
@@ -76,14 +86,14 @@ class Recorder:
         self._img_prefix = f"{IMG_DIR}/" if relative_paths else str((self.out / IMG_DIR).resolve()) + os.sep
         log_path = self.out / LOG_NAME
         new_log = not log_path.exists() or log_path.stat().st_size == 0
-        self._ensure_newline(log_path)
+        drop_partial_row(log_path)
         self._log = open(log_path, "a", newline="", encoding="utf-8")
         if header and new_log:
             self._log.write("center,left,right,steering,throttle,brake,speed\n")
             self._log.flush()
         gt_path = self.out / GROUND_TRUTH_NAME
         new_gt = not gt_path.exists() or gt_path.stat().st_size == 0
-        self._ensure_newline(gt_path)
+        drop_partial_row(gt_path)
         self._gt = open(gt_path, "a", newline="", encoding="utf-8")
         if new_gt:
             self._gt.write(",".join(GROUND_TRUTH_COLUMNS) + "\n")
@@ -103,16 +113,6 @@ class Recorder:
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._writer, name="drivelab-recorder", daemon=True)
         self._thread.start()
-
-    @staticmethod
-    def _ensure_newline(path: Path) -> None:
-        """A log cut mid-row by a kill ends without a newline: drop that partial row before appending."""
-        if not path.exists() or path.stat().st_size == 0:
-            return
-        with open(path, "rb+") as f:
-            data = f.read()
-            if not data.endswith(b"\n"):
-                f.truncate(data.rfind(b"\n") + 1)
 
     def _latest_stamp(self) -> datetime | None:
         for name in os.listdir(self.out / IMG_DIR):  # half-written images of a killed recording: no row names them
@@ -185,7 +185,7 @@ class Recorder:
         if self._obstacles is None:
             path = self.out / OBSTACLES_NAME
             new = not path.exists() or path.stat().st_size == 0
-            self._ensure_newline(path)
+            drop_partial_row(path)
             self._obstacles = open(path, "a", newline="", encoding="utf-8")
             if new:
                 self._obstacles.write(",".join(OBSTACLE_COLUMNS) + "\n")
