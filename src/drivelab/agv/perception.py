@@ -29,7 +29,7 @@ from torch import nn
 
 from drivelab.driving.agv import ObstacleEstimate
 from drivelab.driving.loop import BasePart, Step, drive
-from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
 from drivelab.errors import FileFormatError, MissingFileError
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.expert import ExpertConfig
@@ -89,8 +89,12 @@ def collect(
     noise_std: float = 0.05,
     speed_mph: float = 9.0,
     progress: bool = True,
+    avoid: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 2) float32 labels."""
+    """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 2) float32 labels.
+
+    ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them).
+    """
     from tqdm import tqdm
 
     part = _Collect(every)
@@ -101,7 +105,8 @@ def collect(
             for seed in seeds:
                 sc = ScenarioConfig(name, seed).build(sim.track)
                 route = sc.route_m or sim.track.length_m
-                pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
+                cls = AvoidingExpertPilot if avoid else ExpertPilot
+                pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
                 drive(sim, pilot, laps=None, max_seconds=route / 4.0 + 5.0, parts=[part], scenario=sc, progress=False)
                 bar.update(1)
     bar.close()
@@ -133,8 +138,16 @@ def train(
     seed: int = 0,
     max_seconds: float = 240.0,
     progress: bool = True,
+    pos_weight: float | None = None,
+    near_m: float = 15.0,
 ) -> tuple[ObstacleNet, dict[str, float]]:
-    """Fit an :class:`ObstacleNet` (BCE on in-path + smooth L1 on distance for in-path samples); 10 % held out for the figures."""
+    """Fit an :class:`ObstacleNet` (BCE on in-path + smooth L1 on distance for in-path samples); 10 % held out for the figures.
+
+    ``pos_weight`` weighs the in-path samples in the BCE (default: negatives / positives in the
+    training split, so that the rarer class is not ignored); distances within ``near_m`` (where
+    the warning decides) count three times in the distance loss. The figures also give the
+    distance error within ``near_m`` and the in-path precision and recall.
+    """
     from tqdm import tqdm
 
     g = torch.Generator().manual_seed(seed)
@@ -146,6 +159,11 @@ def train(
     net = ObstacleNet()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    if pos_weight is None:
+        pos = float((yt[tr, 0] > 0.5).sum())
+        pos_weight = (len(tr) - pos) / max(pos, 1.0)
+    pw = torch.tensor(float(pos_weight))
+    near = near_m / RANGE_M
     t0 = time.monotonic()
     steps = epochs * math.ceil(len(tr) / batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps)
@@ -161,16 +179,20 @@ def train(
                 xb = (xb * (0.7 + 0.6 * torch.rand(len(idx), 1, 1, 1, generator=g))).clamp(0, 255)
             yb = yt[idx]
             out = net(xb)
-            loss = nn.functional.binary_cross_entropy_with_logits(out[:, 0], yb[:, 0])
+            loss = nn.functional.binary_cross_entropy_with_logits(out[:, 0], yb[:, 0], pos_weight=pw)
             m = yb[:, 0] > 0.5
             if m.any():
-                loss = loss + 4.0 * nn.functional.smooth_l1_loss(out[m, 1], yb[m, 1], beta=0.05)
+                w = 1.0 + 2.0 * (yb[m, 1] <= near).float()
+                d = nn.functional.smooth_l1_loss(out[m, 1], yb[m, 1], beta=0.05, reduction="none")
+                loss = loss + 4.0 * (w * d).sum() / w.sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             done += 1
             bar.update(1)
+            if done % 50 == 0:
+                bar.set_postfix(loss=f"{loss.item():.3f}")
             if time.monotonic() - t0 > max_seconds:
                 break
         if time.monotonic() - t0 > max_seconds:
@@ -180,10 +202,21 @@ def train(
     with torch.no_grad():
         out = torch.cat([net(xt[val[i : i + 256]].float()) for i in range(0, len(val), 256)])
     yv = yt[val]
-    acc = float(((out[:, 0] > 0) == (yv[:, 0] > 0.5)).float().mean())
-    m = yv[:, 0] > 0.5
-    mae = float((out[m, 1] - yv[m, 1]).abs().mean() * RANGE_M) if m.any() else 0.0
-    return net, {"val_accuracy": acc, "val_distance_mae_m": mae, "seconds": time.monotonic() - t0, "steps": done}
+    pred, m = out[:, 0] > 0, yv[:, 0] > 0.5
+    acc = float((pred == m).float().mean())
+    err = (out[:, 1] - yv[:, 1]).abs() * RANGE_M
+    mae = float(err[m].mean()) if m.any() else 0.0
+    mn = m & (yv[:, 1] <= near)
+    return net, {
+        "val_accuracy": acc,
+        "val_precision": float((pred & m).sum() / max(int(pred.sum()), 1)),
+        "val_recall": float((pred & m).sum() / max(int(m.sum()), 1)),
+        "val_distance_mae_m": mae,
+        "val_distance_mae_near_m": float(err[mn].mean()) if mn.any() else 0.0,
+        "val_samples": float(n_val),
+        "seconds": time.monotonic() - t0,
+        "steps": done,
+    }
 
 
 def save(net: ObstacleNet, card: PerceptionCard, folder: str | os.PathLike[str]) -> None:
