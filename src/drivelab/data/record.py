@@ -20,6 +20,7 @@ import threading
 from dataclasses import asdict
 from datetime import datetime, timedelta
 from pathlib import Path
+from typing import TextIO
 
 import cv2
 import numpy as np
@@ -61,6 +62,17 @@ def drop_partial_row(path: Path) -> None:
             f.truncate(data.rfind(b"\n") + 1)
 
 
+def open_for_append(path: Path, header: str | None) -> TextIO:
+    """A CSV opened to append rows: a partial last row (a killed run) dropped, ``header`` written if the file is new."""
+    new = not path.exists() or path.stat().st_size == 0
+    drop_partial_row(path)
+    f = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115 - closed by the recorder
+    if header is not None and new:
+        f.write(header + "\n")
+        f.flush()
+    return f
+
+
 class Recorder:
     """Writes frames at ``fps`` to a Udacity-style folder (appending); fed by the drive loop's recorder part."""
 
@@ -84,20 +96,8 @@ class Recorder:
         self.cameras, self.fps, self.quality = tuple(cameras), fps, int(jpeg_quality)
         # the simulator writes absolute paths; relative ones (IMG/...) are like Udacity's sample data
         self._img_prefix = f"{IMG_DIR}/" if relative_paths else str((self.out / IMG_DIR).resolve()) + os.sep
-        log_path = self.out / LOG_NAME
-        new_log = not log_path.exists() or log_path.stat().st_size == 0
-        drop_partial_row(log_path)
-        self._log = open(log_path, "a", newline="", encoding="utf-8")
-        if header and new_log:
-            self._log.write("center,left,right,steering,throttle,brake,speed\n")
-            self._log.flush()
-        gt_path = self.out / GROUND_TRUTH_NAME
-        new_gt = not gt_path.exists() or gt_path.stat().st_size == 0
-        drop_partial_row(gt_path)
-        self._gt = open(gt_path, "a", newline="", encoding="utf-8")
-        if new_gt:
-            self._gt.write(",".join(GROUND_TRUTH_COLUMNS) + "\n")
-            self._gt.flush()
+        self._log = open_for_append(self.out / LOG_NAME, "center,left,right,steering,throttle,brake,speed" if header else None)
+        self._gt = open_for_append(self.out / GROUND_TRUTH_NAME, ",".join(GROUND_TRUTH_COLUMNS))
         # file names carry a clock that advances with simulated time, so they are unique per frame
         # even though the simulator runs far faster than real time; appended recordings start later
         latest = self._latest_stamp()
@@ -183,13 +183,7 @@ class Recorder:
     def _obstacle_row(self, sim: Simulator, gt: GroundTruth, center: str) -> list[str]:
         """The label of the nearest in-path obstacle (ground truth) for ``obstacles.csv``; the file is created on first use."""
         if self._obstacles is None:
-            path = self.out / OBSTACLES_NAME
-            new = not path.exists() or path.stat().st_size == 0
-            drop_partial_row(path)
-            self._obstacles = open(path, "a", newline="", encoding="utf-8")
-            if new:
-                self._obstacles.write(",".join(OBSTACLE_COLUMNS) + "\n")
-                self._obstacles.flush()
+            self._obstacles = open_for_append(self.out / OBSTACLES_NAME, ",".join(OBSTACLE_COLUMNS))
         o = nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle)
         head = [
             center,
