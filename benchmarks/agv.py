@@ -2,6 +2,7 @@
 
     python benchmarks/agv.py [--tracks 10020-10039] [--seeds 20000] [--scenarios all] [--pilots expert-avoid expert]
                              [--warning-model DIR] [--json out.json]
+    python benchmarks/agv.py --merge a.json b.json       # one table from shards run side by side (e.g. by tracks)
 
 Scenario seeds 20000+ are held out and named by no test. Prints the usual table and the AGV
 table (route completion, driving score, collisions per km by kind, stops, return to the lane,
@@ -15,12 +16,43 @@ import time
 from pathlib import Path
 
 from drivelab.cli.common import seed_range, track_range
-from drivelab.driving.agv import SCENARIO_RULE, agv_table, evaluate_scenarios, write_agv_json
+from drivelab.driving.agv import (
+    SCENARIO_RULE,
+    ReturnToLane,
+    ScenarioEvaluation,
+    ScenarioRun,
+    agv_table,
+    evaluate_scenarios,
+    write_agv_json,
+)
 from drivelab.driving.evaluate import table
 from drivelab.driving.pilots import pilot_spec
 from drivelab.sim.scenario import NAMED_SCENARIOS
 from drivelab.sim.simulator import SimConfig
 from drivelab.sim.world import WorldConfig
+
+
+def _num(x: float | None) -> float:
+    """JSON null (how --json writes inf) back to inf."""
+    return float("inf") if x is None else float(x)
+
+
+def merged(paths: list[Path]) -> list[ScenarioEvaluation]:
+    """The runs of several ``--json`` files, per pilot (in order of first appearance)."""
+    import json
+    from dataclasses import fields
+
+    names = {f.name for f in fields(ScenarioRun)}
+    out: dict[str, ScenarioEvaluation] = {}
+    for path in paths:
+        for p in json.loads(path.read_text())["pilots"]:
+            ev = out.setdefault(p["pilot"], ScenarioEvaluation(p["pilot"], []))
+            for r in p["runs"]:
+                kw = {k: v for k, v in r.items() if k in names}
+                kw["returns"] = [ReturnToLane(tuple(x["obstacles"]), _num(x["time_s"]), _num(x["distance_m"])) for x in r["returns"]]
+                kw["min_clearance_m"] = _num(kw["min_clearance_m"])
+                ev.runs.append(ScenarioRun(**kw))
+    return list(out.values())
 
 
 def main() -> None:
@@ -32,7 +64,13 @@ def main() -> None:
     ap.add_argument("--warning-model", type=Path, default=None, help="an obstacle perception model: the warning runs on the camera")
     ap.add_argument("--no-scenery", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--merge", type=Path, nargs="+", default=None, help="print one AGV table from these --json files and exit")
     args = ap.parse_args()
+    if args.merge:
+        evals = merged(args.merge)
+        print(agv_table(evals))
+        print(f"\n{sum(len(e.runs) for e in evals)} scenario runs from {len(args.merge)} files")
+        return
     names = list(NAMED_SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
     cfg = SimConfig(world=WorldConfig(scenery=not args.no_scenery))
     estimator = None

@@ -2,8 +2,12 @@
 
 For each agent: the bare env's steps/s (random actions, one env, this process), a training run
 (``drivelab.rl.train``, in chunks of ``--eval-every`` env steps, each chunk resumed from the last
-checkpoint with its replay buffer), and after every chunk ``drivelab evaluate RUN --tracks ...
---laps 1`` (the evaluator's rule: > 1 m from the lane center, off road, collision; 6 s each).
+checkpoint with its replay buffer), and after every chunk ``drivelab evaluate RUN/checkpoint --tracks ...
+--laps 1`` — the last checkpoint, so the curve shows what training reached at each step count —
+(the evaluator's rule: > 1 m from the lane center, off road, collision; 6 s each).
+``--validate-every N`` also validates during training on the reserved tracks 9990–9992 and keeps
+``RUN/best`` (:mod:`drivelab.rl.validate`); ``--eval-best`` then grades that best checkpoint on the
+held-out tracks too (``best`` in the JSON).
 Reported per agent: env steps and training wall time (evaluations excluded) at the first
 evaluation with >= ``--target`` % clean laps (laps without an intervention), the final
 autonomy / clean laps / lateral RMSE / speed, training steps/s beside the bare env's, the
@@ -44,9 +48,11 @@ def bare_env_steps_per_s(agent: str, steps: int = 1500) -> float:
     return steps / (time.perf_counter() - t)
 
 
-def evaluate_run(run: Path, env_steps: int, tracks: str, jobs: int, max_seconds: float | None) -> dict[str, Any]:
-    """``drivelab evaluate RUN`` on the held-out tracks (cached per step count in RUN/evals/)."""
-    path = run / "evals" / f"step_{env_steps}.json"
+def evaluate_run(
+    run: Path, env_steps: int, tracks: str, jobs: int, max_seconds: float | None, checkpoint: str = "checkpoint"
+) -> dict[str, Any]:
+    """``drivelab evaluate RUN/checkpoint`` (the last; ``best``: the best validated) on the held-out tracks (cached in RUN/evals/)."""
+    path = run / "evals" / (f"step_{env_steps}.json" if checkpoint == "checkpoint" else f"{checkpoint}_step_{env_steps}.json")
     if not path.exists():
         path.parent.mkdir(exist_ok=True)
         cmd = [
@@ -54,7 +60,7 @@ def evaluate_run(run: Path, env_steps: int, tracks: str, jobs: int, max_seconds:
             "-m",
             "drivelab",
             "evaluate",
-            str(run),
+            str(run / checkpoint),
             "--tracks",
             tracks,
             "--laps",
@@ -112,6 +118,7 @@ def run_agent(agent: str, steps: int, args: argparse.Namespace) -> dict[str, Any
                 checkpoint_every=every,
                 stop_after=at,
                 buffer_size=args.buffer,
+                eval_every=args.validate_every,
             )
         )
         if state["num_timesteps"] in done:
@@ -131,6 +138,13 @@ def run_agent(agent: str, steps: int, args: argparse.Namespace) -> dict[str, Any
     first = next((e for e in evals if e["clean_laps_pct"] >= args.target), None)
     wall = state["wall_s"]
     final = evals[-1]
+    best = None
+    if args.eval_best and (run / "best").is_dir():
+        from drivelab.rl.validate import read_best
+
+        score = read_best(run)
+        best = {**evaluate_run(run, score.env_steps, args.tracks, args.jobs, args.max_seconds, "best"), "validation": score.to_json()}
+        print(json.dumps({"agent": agent, "best": best}), flush=True)
     return {
         "agent": agent,
         "seed": args.seed,
@@ -147,6 +161,8 @@ def run_agent(agent: str, steps: int, args: argparse.Namespace) -> dict[str, Any
         "steps_to_target": first["env_steps"] if first else None,
         "wall_s_to_target": first["train_wall_s"] if first else None,
         "final": final,
+        "best": best,
+        "validation_s": round(state.get("validation_s", 0.0), 1),
         "evaluations": evals,
         "evaluated_on": f"{args.tracks}, " + (f"{args.max_seconds:g} s each" if args.max_seconds else "1 lap"),
     }
@@ -209,6 +225,10 @@ def main() -> None:
     ap.add_argument("--target", type=float, default=90.0, help="the clean-lap percentage whose first time is reported")
     ap.add_argument("--buffer", type=int, default=None, help="replay capacity (default: the agent's)")
     ap.add_argument("--pretrained", default=None, help="dqn-pre-cnn: the cloned model folder")
+    ap.add_argument(
+        "--validate-every", type=int, default=0, help="validate during training every N env steps, keeping RUN/best (0: no validation)"
+    )
+    ap.add_argument("--eval-best", action="store_true", help="also grade RUN/best (from --validate-every) on the held-out tracks")
     ap.add_argument("--out", type=Path, default=None, help="the folder of the runs (required unless --replot)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)

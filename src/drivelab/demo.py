@@ -1,4 +1,10 @@
-"""The learn-to-drive demo: record → analyse → train → evaluate on held-out tracks → report.html."""
+"""The learn-to-drive demo: record → analyse → train → evaluate on held-out tracks → film a lap → RL → report.html.
+
+The RL stage (``rl_steps`` > 0) comes last, so every figure of the earlier stages is what it was without
+it: DQN (``dqn-pre-cnn``) learns on the frozen trunk of the network this demo just cloned, keeps its
+best validated checkpoint (:mod:`drivelab.rl.validate`) and drives the same held-out tracks; the report
+compares cloning, RL and the expert in one table.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +17,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from drivelab.data.augment import AugmentConfig
+from drivelab.sim.world import WorldConfig
 
 
 @dataclass(frozen=True)
@@ -29,6 +36,12 @@ class DemoConfig:
     jobs: int = 2
     seed: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    rl_steps: int = 10_000  #: env steps of dqn-pre-cnn on the cloned trunk (0: no RL stage)
+    rl_eval_every: int = 5_000  #: env steps between validations that keep the best checkpoint (0: the last drives)
+    rl_val_tracks: tuple[int, ...] = (9990,)  #: reserved validation tracks (never trained on, not held out)
+    rl_val_seconds: float = 60.0  #: simulated seconds per validation drive
+    rl_buffer: int | None = None  #: replay capacity (None: the agent's)
+    rl_env_overrides: tuple[tuple[str, object], ...] = ()  #: LaneFollow-v0 fields for the RL training env (tiny: one track, no scenery)
 
     @classmethod
     def quick(cls, seed: int = 0) -> DemoConfig:
@@ -41,6 +54,10 @@ class DemoConfig:
             eval_max_seconds=60.0,
             video_seconds=20.0,
             seed=seed,
+            rl_steps=3_000,
+            rl_eval_every=1_500,
+            rl_val_tracks=(9990,),
+            rl_val_seconds=30.0,
         )
 
     @classmethod
@@ -55,6 +72,12 @@ class DemoConfig:
             eval_max_seconds=6.0,
             video_seconds=2.0,
             jobs=1,
+            rl_steps=200,
+            rl_eval_every=100,
+            rl_val_tracks=(9990,),
+            rl_val_seconds=2.0,
+            rl_buffer=500,
+            rl_env_overrides=(("track_pool", 1), ("world", WorldConfig(scenery=False))),
         )
 
 
@@ -80,11 +103,12 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
-    for sub in ("data", "model", "analysis", "evaluation"):  # the demo's own folders start fresh
+    for sub in ("data", "model", "analysis", "evaluation", "rl"):  # the demo's own folders start fresh
         shutil.rmtree(out / sub, ignore_errors=True)
+    n = 6 if cfg.rl_steps else 5
 
     t = time.perf_counter()
-    log(f"[1/5] recording the expert (steering noise {cfg.noise_std}) on training tracks {list(cfg.train_tracks)}")
+    log(f"[1/{n}] recording the expert (steering noise {cfg.noise_std}) on training tracks {list(cfg.train_tracks)}")
     rec = record(
         out / "data",
         list(cfg.train_tracks),
@@ -99,19 +123,19 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     log(f"      {rec['rows']} rows, {rec['realtime_factor']:.1f}x real time")
 
     t = time.perf_counter()
-    log("[2/5] analysing the recording")
+    log(f"[2/{n}] analysing the recording")
     stats, figs = analyze([out / "data"], out / "analysis", balance=None, seed=cfg.seed)
     times["analyze"] = time.perf_counter() - t
     log(stats.table())
 
     t = time.perf_counter()
-    log(f"[3/5] training PilotNet for up to {cfg.epochs} epochs")
+    log(f"[3/{n}] training PilotNet for up to {cfg.epochs} epochs")
     tcfg = TrainConfig(epochs=cfg.epochs, patience=cfg.patience, seed=cfg.seed, augment=cfg.augment)
     res = train([out / "data"], out / "model", tcfg, progress=progress, log_fn=lambda m: log("      " + m))
     times["train"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    log(f"[4/5] evaluating on held-out tracks {cfg.eval_tracks[0]}..{cfg.eval_tracks[-1]} at {cfg.drive_speed_mph} mph")
+    log(f"[4/{n}] evaluating on held-out tracks {cfg.eval_tracks[0]}..{cfg.eval_tracks[-1]} at {cfg.drive_speed_mph} mph")
     options = PilotOptions(speed_mph=cfg.drive_speed_mph)
     evals = evaluate(
         [pilot_spec(out / "model", options), pilot_spec("expert", options)],
@@ -129,7 +153,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     log(table(evals))
 
     t = time.perf_counter()
-    log("[5/5] filming an autonomous lap")
+    log(f"[5/{n}] filming an autonomous lap")
     track = cfg.eval_tracks[0]
     video = out / "autonomous_lap.mp4"
     pilot = ModelPilot.load(out / "model", speed_mph=cfg.drive_speed_mph)
@@ -138,17 +162,78 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     )
     times["video"] = time.perf_counter() - t
 
+    rl = _rl_stage(out, cfg, n, times, progress, log) if cfg.rl_steps else None
+
     report = out / "report.html"
-    _write_report(report, cfg, rec, stats, figs, res, evals, vres, video.name, times)
-    (out / "demo.json").write_text(
-        json.dumps(
-            {"config": asdict(cfg), "times_s": times, "rows": rec["rows"], "evaluation": [e.to_json() for e in evals]},
-            indent=2,
-            default=str,
-        )
-    )
+    _write_report(report, cfg, rec, stats, figs, res, evals, vres, video.name, times, rl)
+    summary = {"config": asdict(cfg), "times_s": times, "rows": rec["rows"], "evaluation": [e.to_json() for e in evals]}
+    if rl is not None:
+        summary["rl"] = {k: v for k, v in rl.items() if k != "evaluation"} | {"evaluation": rl["evaluation"].to_json()}
+    (out / "demo.json").write_text(json.dumps(summary, indent=2, default=str))
     log(f"done in {sum(times.values()):.0f} s: {report}")
     return report
+
+
+RL_AGENT = "dqn-pre-cnn"
+
+
+def _rl_stage(out: Path, cfg: DemoConfig, n: int, times: dict, progress: bool, log) -> dict:  # noqa: ANN001
+    """Train dqn-pre-cnn on the demo's cloned trunk (one env, seeded), then drive its best checkpoint on the held-out tracks."""
+    from drivelab.driving import evaluate, pilot_spec, table, write_json
+    from drivelab.rl.agents import agent_spec
+    from drivelab.rl.train import TrainOptions, train
+    from drivelab.rl.validate import read_best
+
+    t = time.perf_counter()
+    log(f"[{n}/{n}] reinforcement learning: {RL_AGENT} on the cloned network's frozen trunk, {cfg.rl_steps:,} env steps")
+    state = train(
+        TrainOptions(
+            agent=RL_AGENT,
+            out=out / "rl",
+            steps=cfg.rl_steps,
+            n_envs=1,  # as benchmarks/rl_learning.py measures it
+            seed=cfg.seed,
+            pretrained=str(out / "model"),
+            progress=progress,
+            buffer_size=cfg.rl_buffer,
+            checkpoint_every=cfg.rl_steps,
+            save_replay=False,  # the demo never resumes
+            eval_every=cfg.rl_eval_every,
+            val_tracks=cfg.rl_val_tracks,
+            val_max_seconds=cfg.rl_val_seconds,
+            env_overrides=cfg.rl_env_overrides,
+        )
+    )
+    times["rl_train"] = time.perf_counter() - t
+    best = read_best(out / "rl")
+    log(
+        f"      {state['num_timesteps']:,} steps, {state['episodes']} episodes, {state['wall_s']:.0f} s training"
+        + (f", best validation at {best.env_steps:,} steps" if best else "")
+    )
+    t = time.perf_counter()
+    (rl_eval,) = evaluate(
+        [pilot_spec(out / "rl")],
+        list(cfg.eval_tracks),
+        cfg.eval_laps,
+        max_seconds=cfg.eval_max_seconds,
+        progress=progress,
+        jobs=cfg.jobs,
+    )
+    rl_eval.pilot = f"{RL_AGENT} (RL)"
+    write_json([rl_eval], out / "evaluation" / "rl_evaluation.json")
+    times["rl_evaluate"] = time.perf_counter() - t
+    log(table([rl_eval]))
+    return {
+        "agent": RL_AGENT,
+        "description": agent_spec(RL_AGENT).description,
+        "env_steps": int(state["num_timesteps"]),
+        "episodes": int(state["episodes"]),
+        "train_wall_s": round(float(state["wall_s"]), 1),
+        "validation_s": round(float(state.get("validation_s", 0.0)), 1),
+        "best": best.to_json() if best else None,
+        "checkpoint": "best" if best else "last",
+        "evaluation": rl_eval,
+    }
 
 
 def _img(path: Path, alt: str) -> str:
@@ -156,7 +241,52 @@ def _img(path: Path, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
 
 
-def _write_report(path: Path, cfg: DemoConfig, rec: dict, stats, figs: list[Path], res, evals, vres, video: str, times: dict) -> None:  # noqa: ANN001
+def _rl_section(path: Path, cfg: DemoConfig, evals, rl: dict | None) -> str:  # noqa: ANN001
+    """Cloning, RL and the expert on the same held-out tracks, and the RL learning curve."""
+    if rl is None:
+        return ""
+    rows = [("cloned PilotNet (this demo)", evals[0]), (f"{rl['agent']} (RL, {rl['checkpoint']} checkpoint)", rl["evaluation"])]
+    if len(evals) > 1:
+        rows.append(("expert", evals[1]))
+    head = ["pilot", "autonomy % (mean of tracks)", "interventions", "clean laps", "lateral RMSE m", "max |d| m", "mph"]
+    body = []
+    for name, ev in rows:
+        o = ev.overall()
+        cells = [
+            html.escape(name),
+            f"{o['mean_track_autonomy_pct']:.2f}",
+            str(o["interventions"]),
+            f"{o['clean_laps']}/{o['tracks'] * cfg.eval_laps}",
+            f"{o['lateral_rmse_m']:.3f}",
+            f"{o['max_abs_offset_m']:.3f}",
+            f"{o['mean_speed_mph']:.1f}",
+        ]
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    best = rl["best"]
+    chosen = (
+        f"The best validation ({best['clean_laps']}/{best['tracks']} clean laps, autonomy {best['autonomy_pct']:.1f} %, "
+        f"RMSE {best['lateral_rmse_m']:.3f} m on reserved tracks {', '.join(map(str, cfg.rl_val_tracks))}, "
+        f"{cfg.rl_val_seconds:g} s each) came at {best['env_steps']:,} env steps; that checkpoint drives here."
+        if best
+        else "No validation ran; the last checkpoint drives here."
+    )
+    curve = path.parent / "rl" / "learning_curve.png"
+    return f"""<h2>Reinforcement learning: DQN on the cloned network's features</h2>
+<p><b>{html.escape(rl["agent"])}</b>: {html.escape(rl["description"])}. It learned from reward alone (LaneFollow-v0:
+progress along the lane, minus distance from the center, heading error and speed above 10 mph; −20 for leaving the lane) on
+random training tracks, starting from the convolutional trunk of the network cloned above: <b>{rl["env_steps"]:,} env steps</b>
+({rl["episodes"]} episodes, {rl["train_wall_s"]:.0f} s of training, {rl["validation_s"]:.0f} s of validation, one env,
+seed {cfg.seed}). It was validated every {cfg.rl_eval_every:,} steps (and at the end) on tracks never trained on and kept its
+best policy. {chosen}</p>
+<table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(body)}</table>
+<p>Held-out tracks {cfg.eval_tracks[0]}–{cfg.eval_tracks[-1]}, the same rule for every pilot (the cloned model and the expert
+drive at {cfg.drive_speed_mph} mph; the RL agent picks 5 or 10 mph itself).</p>
+{_img(curve, "RL learning curve") if curve.exists() else ""}"""
+
+
+def _write_report(  # noqa: ANN001
+    path: Path, cfg: DemoConfig, rec: dict, stats, figs: list[Path], res, evals, vres, video: str, times: dict, rl: dict | None = None
+) -> None:
     model, expert = evals[0], evals[1] if len(evals) > 1 else None
     o = model.overall()
     rows = []
@@ -223,6 +353,7 @@ costs 6 s; autonomy = (1 − interventions · 6 s / elapsed s) · 100.</p>
 {res.samples_per_s:.0f} samples/s.</p>{_img(res.model_dir / "loss.png", "loss curve")}
 <h2>Trajectories on the held-out tracks</h2><p>Path coloured by distance to the lane center; red crosses mark interventions; the
 expert's path in green.</p><div class="grid">{"".join(_img(p, p.stem) for p in trajectories)}</div>
+{_rl_section(path, cfg, evals, rl)}
 <h2>Run</h2><pre>{html.escape(json.dumps({k: round(v, 1) for k, v in times.items()}))} seconds per stage</pre>
 </body></html>"""
     path.write_text(doc, encoding="utf-8")

@@ -68,7 +68,8 @@ def test_demo_smoke_writes_a_valid_report(tmp_path):
     report = run_demo(tmp_path / "demo", DemoConfig.tiny(), progress=False, log=lambda m: None)
     text = report.read_text()
     assert '<video src="autonomous_lap.mp4"' in text
-    assert text.count("data:image/png;base64,") == 5  # histogram, time series, samples, loss, one trajectory
+    assert text.count("data:image/png;base64,") == 6  # histogram, time series, samples, loss, one trajectory, the RL curve
+    assert "Reinforcement learning: DQN on the cloned network" in text and "dqn-pre-cnn (RL, best checkpoint)" in text
     cap = cv2.VideoCapture(str(tmp_path / "demo" / "autonomous_lap.mp4"))
     ok, frame = cap.read()
     assert ok and frame.shape[:2] == (400, 960)
@@ -76,6 +77,10 @@ def test_demo_smoke_writes_a_valid_report(tmp_path):
         assert (tmp_path / "demo" / f).stat().st_size > 0, f
     ev = json.loads((tmp_path / "demo" / "evaluation" / "evaluation.json").read_text())
     assert [p["pilot"] for p in ev["pilots"]][1] == "expert"
+    summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert summary["rl"]["env_steps"] == 200 and summary["rl"]["best"]["env_steps"] in (100, 200)
+    rl = json.loads((tmp_path / "demo" / "evaluation" / "rl_evaluation.json").read_text())["pilots"][0]
+    assert rl["pilot"] == "dqn-pre-cnn (RL)" and rl["overall"]["tracks"] == 1
 
 
 def test_drive_and_evaluate_commands_with_a_model(tmp_path, capsys):

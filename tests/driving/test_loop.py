@@ -98,3 +98,40 @@ def test_a_collision_is_one_intervention_and_the_car_is_put_down_past_the_obstac
     assert res.interventions == 1  # not one per step while the car is inside the box
     assert res.collision_steps <= 1 and res.autonomy_pct > 70
     assert sim.ground_truth.s_m > 45.0  # it drove on beyond the box
+
+
+class _Still(CenterPilot):
+    def act(self, obs):
+        return Controls(throttle=0.0, steering=0.0, brake=1.0)
+
+
+def test_a_car_that_never_moves_is_stalled_once_per_window():
+    sim = Simulator(10003, FAST)
+    res = drive(sim, _Still(), laps=None, max_seconds=35.0, intervention=InterventionRule(), progress=False)
+    assert res.stalls == res.interventions == 3  # at 10, 20 and 30 s
+    assert res.autonomy_pct == pytest.approx(100 * (1 - 3 * 6.0 / 35.0), abs=0.1)
+    assert res.clean_laps == 0
+    off = drive(sim, _Still(), laps=None, max_seconds=35.0, intervention=InterventionRule(stall_s=None), progress=False)
+    assert off.interventions == 0 and off.autonomy_pct == 100.0
+
+
+def test_driving_the_lane_slowly_is_not_a_stall():
+    class Crawler(CenterPilot):  # about 0.3 m/s: slow, but it gets somewhere
+        def act(self, obs):
+            return Controls(throttle=0.1 if obs.speed_mps < 0.3 else 0.0, steering=0.0, brake=0.0 if obs.speed_mps < 0.4 else 0.3)
+
+    sim = Simulator(10003, FAST)
+    res = drive(sim, Crawler(), laps=None, max_seconds=25.0, intervention=InterventionRule(), progress=False)
+    assert res.stalls == 0 and sim.ground_truth.progress_m > 5.0
+
+
+def test_waiting_before_an_obstacle_in_the_path_is_not_a_stall():
+    from drivelab.sim.scenario import Obstacle, Scenario
+
+    sim = Simulator(10000, FAST)
+    box = Scenario("one box", (Obstacle("box", s_m=15.0, lateral_m=sim.track.lane_offset_m),))
+    res = drive(sim, _Still(), laps=None, max_seconds=25.0, intervention=InterventionRule(), scenario=box, progress=False)
+    assert res.interventions == 0
+    far = Scenario("far box", (Obstacle("box", s_m=80.0, lateral_m=sim.track.lane_offset_m),))
+    res = drive(sim, _Still(), laps=None, max_seconds=25.0, intervention=InterventionRule(), scenario=far, progress=False)
+    assert res.stalls == 2  # 80 m ahead is no reason to stand still

@@ -54,7 +54,7 @@ def _episode_return(policy: str, speed_mps: float = SPEED_LIMIT_MPS) -> float:
 
 def test_driving_the_lane_earns_more_than_standing_still_reversing_weaving_or_leaving_the_road():
     returns = {p: _episode_return(p) for p in ("lane", "still", "reverse", "weave", "off_road")}
-    assert returns["still"] == pytest.approx(0.0, abs=1e-3)  # on the lane center, not moving: nothing earned
+    assert returns["still"] == pytest.approx(-20.0, abs=1e-3)  # nothing earned, then stalled after 10 s: the crash penalty
     assert returns["reverse"] < 0 and returns["off_road"] < 0
     for other in ("still", "reverse", "weave", "off_road"):
         assert returns["lane"] > returns[other] + 5.0, returns
@@ -72,3 +72,25 @@ def test_driving_faster_than_the_speed_limit_earns_less():
         assert r == pytest.approx(sum(terms.values()))
     v = info["speed_mps"]
     assert v > SPEED_LIMIT_MPS + 1 and terms["overspeed"] == pytest.approx(-2.0 * (v - SPEED_LIMIT_MPS) / (30 * MPH_TO_MPS))
+
+
+def test_standing_still_ends_the_episode_as_a_stall_unless_an_obstacle_blocks_the_path():
+    from drivelab.sim.scenario import Obstacle, Scenario
+
+    def still_episode(box_ahead=False):
+        env = LaneFollowEnv(track=3, world=WorldConfig(scenery=False), action="continuous", random_start=False, frame_skip=2)
+        env.reset(seed=0)
+        if box_ahead:
+            box = Scenario("box ahead", (Obstacle("box", s_m=12.0, lateral_m=env.sim.track.lane_offset_m),))
+            env.reset(seed=0, options={"scenario": box})
+        for _ in range(200):  # 13.3 s
+            _, r, term, trunc, info = env.step(np.array([0.0, 0.0, 1.0], np.float32))
+            if term or trunc:
+                return info, r
+        return info, r
+
+    info, r = still_episode()
+    assert info["end_reason"] == "stalled" and r == pytest.approx(-20.0)
+    assert info["time_s"] == pytest.approx(10.0, abs=0.1)
+    info, _ = still_episode(box_ahead=True)
+    assert info["end_reason"] is None  # waiting before a box in the lane is no stall

@@ -17,6 +17,12 @@ from drivelab.types import Observation
 EASY = (("track", 3), ("world", WorldConfig(scenery=False)))
 
 
+def pilot_checkpoint(run):
+    from drivelab.rl.pilot import default_checkpoint
+
+    return default_checkpoint(run)
+
+
 def _greedy_return(pilot_fn, episodes=3):
     env = make_lane_follow(agent_spec("qlearning"), track=3, world=WorldConfig(scenery=False))
     total = []
@@ -32,8 +38,22 @@ def _greedy_return(pilot_fn, episodes=3):
 
 def test_short_qlearning_run_beats_a_random_policy_and_drives_in_the_evaluator(tmp_path):
     out = tmp_path / "q"
-    state = train(TrainOptions(agent="qlearning", out=out, steps=12_000, n_envs=1, seed=0, progress=False, env_overrides=EASY))
+    state = train(
+        TrainOptions(
+            agent="qlearning",
+            out=out,
+            steps=12_000,
+            n_envs=1,
+            seed=0,
+            progress=False,
+            env_overrides=EASY,
+            eval_every=6_000,
+            val_tracks=(9990,),
+            val_max_seconds=3.0,
+        )
+    )
     assert state["num_timesteps"] == 12_000
+    assert (out / "best" / "qtable.safetensors").is_file() and pilot_checkpoint(out) == "best"  # validated at 6k and 12k
     rows = read_curve(out / "learning_curve.csv")
     assert rows and (out / "learning_curve.png").stat().st_size > 10_000
     rng = np.random.default_rng(0)
@@ -55,12 +75,18 @@ def test_short_qlearning_run_beats_a_random_policy_and_drives_in_the_evaluator(t
     from safetensors.numpy import save_file  # an untrained table: the pilot breaks the ties at random, not always action 0
 
     save_file({"q": np.zeros((StateGrid.of(pilot.spec.hyper).n_states, 18))}, str(out / "checkpoint" / "qtable.safetensors"))
-    blank = RLPilot(out)
+    blank = RLPilot(out, checkpoint="checkpoint")
     obs = {"state": np.array([4.0, 0.0, 0.0], np.float32), "curvature": np.array([0.0], np.float32)}
     assert len({int(blank._policy(obs)) for _ in range(30)}) > 5
 
 
-def test_checkpoint_resume_keeps_the_step_count_and_the_exploration_schedule(tmp_path):
+def test_checkpoint_resume_keeps_the_step_count_and_the_exploration_schedule(tmp_path, monkeypatch):
+    import tempfile
+
+    system_tmp = tmp_path / "system_tmp"  # where SB3's default logger would create SB3-<date> folders
+    system_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
     out = tmp_path / "dqn"
     kw = dict(
         agent="dqn-waypoints",
@@ -72,6 +98,7 @@ def test_checkpoint_resume_keeps_the_step_count_and_the_exploration_schedule(tmp
         buffer_size=2000,
         checkpoint_every=500,
         env_overrides=EASY,
+        eval_every=0,
     )
     state = train(TrainOptions(**kw, stop_after=500))
     assert state["num_timesteps"] == 500
@@ -88,6 +115,7 @@ def test_checkpoint_resume_keeps_the_step_count_and_the_exploration_schedule(tmp
     assert saved["n_calls"] == 1200 and saved["exploration_rate"] == pytest.approx(0.05)
     steps = [int(r["env_steps"]) for r in read_curve(out / "learning_curve.csv")]
     assert steps == sorted(steps) and steps[-1] > 500  # one curve across the interruption
+    assert list(system_tmp.iterdir()) == []  # nothing written outside the run folder
 
     # a checkpoint whose observation space does not match the agent is refused clearly
     meta = json.loads((out / "run.json").read_text())
@@ -100,7 +128,7 @@ def test_checkpoint_resume_keeps_the_step_count_and_the_exploration_schedule(tmp
 
 
 def test_bad_agent_missing_and_foreign_run_folders_give_clear_errors(tmp_path):
-    with pytest.raises(UnknownNameError, match="unknown agent 'dqn-lidar'; valid: dqn-cnn, dqn-flatten"):
+    with pytest.raises(UnknownNameError, match="unknown agent 'dqn-lidar'; valid: .*dqn-cnn, dqn-flatten, dqn-pre-cnn"):
         train(TrainOptions(agent="dqn-lidar", out=tmp_path / "x"))
     with pytest.raises(MissingFileError, match="no such RL run folder"):
         RLPilot(tmp_path / "nothing")
@@ -146,7 +174,16 @@ def test_pre_cnn_with_a_frozen_trunk_stores_its_features_and_the_pilot_computes_
     model = _tiny_cloned_model(tmp_path / "cloned")
     out = tmp_path / "pre"
     kw = dict(
-        agent="dqn-pre-cnn", out=out, steps=120, n_envs=1, seed=0, progress=False, buffer_size=500, checkpoint_every=60, env_overrides=EASY
+        agent="dqn-pre-cnn",
+        out=out,
+        steps=120,
+        n_envs=1,
+        seed=0,
+        progress=False,
+        buffer_size=500,
+        checkpoint_every=60,
+        env_overrides=EASY,
+        eval_every=0,
     )
     state = train(TrainOptions(**kw, pretrained=str(model), stop_after=60))
     meta = json.loads((out / "run.json").read_text())

@@ -19,7 +19,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import cv2
@@ -127,6 +127,7 @@ class PerceptionCard:
     seconds: float = 0.0
     val_accuracy: float = 0.0
     val_distance_mae_m: float = 0.0
+    calibration: dict | None = None  #: how ``threshold`` was chosen (validation tracks and seeds, the table); None: not calibrated
 
 
 def train(
@@ -222,10 +223,14 @@ def train(
 def save(net: ObstacleNet, card: PerceptionCard, folder: str | os.PathLike[str]) -> None:
     from safetensors.torch import save_file
 
+    from drivelab._io import atomic_write_text
+
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(out / MODEL_FILE))
-    (out / CARD_FILE).write_text(json.dumps(asdict(card), indent=2))
+    tmp = out / f".{MODEL_FILE}.tmp"
+    save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(tmp))
+    os.replace(tmp, out / MODEL_FILE)
+    atomic_write_text(out / CARD_FILE, json.dumps(asdict(card), indent=2))
 
 
 def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
@@ -235,10 +240,22 @@ def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
     p = Path(folder)
     if not (p / MODEL_FILE).exists() or not (p / CARD_FILE).exists():
         raise MissingFileError(p, f"not an obstacle perception model folder (expected {MODEL_FILE} and {CARD_FILE})")
-    raw = json.loads((p / CARD_FILE).read_text())
-    if raw.get("architecture") != ARCHITECTURE:
-        raise FileFormatError(p / CARD_FILE, f"architecture {raw.get('architecture')!r}; this drivelab reads {ARCHITECTURE!r}")
-    card = PerceptionCard(**{**raw, "input_hw": tuple(raw["input_hw"])})
+    try:
+        raw = json.loads((p / CARD_FILE).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FileFormatError(p / CARD_FILE, f"not valid JSON ({e})") from None
+    if not isinstance(raw, dict) or raw.get("architecture") != ARCHITECTURE:
+        got = raw.get("architecture") if isinstance(raw, dict) else raw
+        raise FileFormatError(p / CARD_FILE, f"architecture {got!r}; this drivelab reads {ARCHITECTURE!r}")
+    known = {f.name for f in fields(PerceptionCard)}
+    if set(raw) - known:
+        raise FileFormatError(p / CARD_FILE, f"unknown fields {sorted(set(raw) - known)}; known: {sorted(known)}")
+    try:
+        card = PerceptionCard(**{**raw, "input_hw": tuple(raw["input_hw"])})
+    except (TypeError, KeyError) as e:
+        raise FileFormatError(p / CARD_FILE, f"a field is missing or invalid ({e})") from None
+    if not 0.0 < float(card.threshold) < 1.0:
+        raise FileFormatError(p / CARD_FILE, f"field 'threshold' must be in (0, 1), got {card.threshold!r}")
     for k in ("train_tracks", "train_scenarios", "train_seeds"):
         card = PerceptionCard(**{**asdict(card), k: tuple(getattr(card, k))})
     net = ObstacleNet()
@@ -264,11 +281,151 @@ class PerceptionEstimator:
     def reset(self) -> None:
         pass
 
-    def estimate(self, observation: Observation) -> ObstacleEstimate:
+    def raw(self, observation: Observation) -> tuple[float, float]:
+        """(in-path probability, distance m) before the threshold."""
         x = torch.from_numpy(preprocess(observation.frame("center"))[None]).float()
         with torch.no_grad():
             out = self.net(x)[0]
-        p = float(torch.sigmoid(out[0]))
+        return float(torch.sigmoid(out[0])), max(float(out[1]) * RANGE_M, 0.0)
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate:
+        p, d = self.raw(observation)
         if p < self.threshold:
             return ObstacleEstimate(False, math.inf, p)
-        return ObstacleEstimate(True, max(float(out[1]) * RANGE_M, 0.0), p)
+        return ObstacleEstimate(True, d, p)
+
+
+# --- choosing the threshold on validation drives --------------------------------------------------
+
+CALIBRATION_THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97)
+
+
+class _Trace(BasePart):
+    """The network's raw outputs at every step of a drive (what a threshold is applied to)."""
+
+    def __init__(self, estimator: PerceptionEstimator) -> None:
+        self.estimator, self.values = estimator, []
+
+    def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
+        return ("center",)
+
+    def on_step(self, step: Step) -> None:
+        self.values.append(self.estimator.raw(step.observation))
+
+
+class _Replay:
+    """A traced drive's outputs, thresholded, as an estimator (needs no camera: the replayed drive renders nothing)."""
+
+    cameras: tuple[str, ...] = ()
+
+    def __init__(self, values: list[tuple[float, float]], threshold: float) -> None:
+        self.values, self.threshold, self.i = values, threshold, 0
+
+    def reset(self) -> None:
+        self.i = 0
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate:
+        p, d = self.values[min(self.i, len(self.values) - 1)]
+        self.i += 1
+        return ObstacleEstimate(True, d, p) if p >= self.threshold else ObstacleEstimate(False, math.inf, p)
+
+
+def calibrate(
+    net: ObstacleNet,
+    tracks: Sequence[int],
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    sim_config: SimConfig | None = None,
+    thresholds: Sequence[float] = CALIBRATION_THRESHOLDS,
+    max_false_per_km: float = 0.05,
+    speed_mph: float = 9.0,
+    progress: bool = True,
+    max_seconds: float | None = None,
+) -> tuple[float, dict]:
+    """Choose the in-path threshold on validation drives of *training* tracks and seeds; returns it and the table.
+
+    The avoiding expert drives each (track, scenario, seed) once while the network's raw outputs
+    are traced; then the drive is replayed (the expert's driving does not depend on the warning,
+    so the replay is the same drive) with each threshold through the real
+    :class:`~drivelab.driving.agv.WarningPart`. The choice: among thresholds with at most
+    ``max_false_per_km`` false warnings per km, the fewest missed obstacles, then the longest
+    worst lead time, then the higher threshold; if none is that quiet, the quietest.
+    """
+    from tqdm import tqdm
+
+    from drivelab.agv.record import check_training_split
+    from drivelab.driving.agv import WarningPart
+
+    check_training_split(tracks, seeds, "perception calibration")
+    est = PerceptionEstimator(net=net, threshold=0.5)
+    traces = []
+    bar = tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc="validation drives", disable=not progress)
+    for t in tracks:
+        sim = Simulator(t, sim_config)
+        for name in scenarios:
+            for seed in seeds:
+                sc = ScenarioConfig(name, seed).build(sim.track)
+                route = sc.route_m or sim.track.length_m
+                limit = min(route / (speed_mph * 0.44704) + 5.0, max_seconds or math.inf)
+                trace = _Trace(est)
+                drive(
+                    sim,
+                    AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph)),
+                    laps=None,
+                    max_seconds=limit,
+                    parts=[trace],
+                    scenario=sc,
+                    progress=False,
+                )
+                traces.append((t, name, seed, sc, limit, trace.values))
+                bar.update(1)
+    bar.close()
+    rows = []
+    sims = {t: Simulator(t, sim_config) for t in tracks}
+    for th in tqdm(thresholds, unit="threshold", desc="replaying", disable=not progress):
+        lead, missed, false, km = [], 0, 0, 0.0
+        for t, _name, _seed, sc, limit, values in traces:
+            part = WarningPart(_Replay(values, th))
+            drive(
+                sims[t],
+                AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph)),
+                laps=None,
+                max_seconds=limit,
+                parts=[part],
+                scenario=sc,
+                progress=False,
+            )
+            lead += [part.lead_s[i] for i in sorted(part.lead_s)]
+            missed += len(part.missed)
+            false += part.false_warnings
+            km += part.distance_m / 1000.0
+        rows.append(
+            {
+                "threshold": th,
+                "missed": missed,
+                "lead_time_min_s": min(lead) if lead else None,
+                "lead_time_median_s": float(np.median(lead)) if lead else None,
+                "false_warnings": false,
+                "false_warnings_per_km": false / km if km > 0 else 0.0,
+                "km": km,
+            }
+        )
+    quiet = [r for r in rows if r["false_warnings_per_km"] <= max_false_per_km]
+    if quiet:
+        best = min(quiet, key=lambda r: (r["missed"], -(r["lead_time_min_s"] or 0.0), -r["threshold"]))
+    else:
+        best = min(rows, key=lambda r: (r["false_warnings_per_km"], r["missed"], -r["threshold"]))
+    info = {
+        "tracks": list(tracks),
+        "scenarios": list(scenarios),
+        "seeds": list(seeds),
+        "pilot": "expert-avoid",
+        "max_false_warnings_per_km": max_false_per_km,
+        "chosen": best["threshold"],
+        "table": rows,
+    }
+    return float(best["threshold"]), info
+
+
+def with_calibration(card: PerceptionCard, threshold: float, info: dict) -> PerceptionCard:
+    return replace(card, threshold=threshold, calibration=info)

@@ -9,11 +9,11 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from drivelab.cli import bridge, cloning, data, demo, driving, rl, sim
+from drivelab.cli import agv, bridge, cloning, data, demo, driving, rl, sim
 from drivelab.errors import DrivelabError
 
 #: in the order of the pipeline: simulator, data, driving and evaluation, learning, applications
-MODULES = (sim, data, driving, cloning, rl, demo, bridge)
+MODULES = (sim, data, driving, cloning, rl, agv, demo, bridge)
 
 
 def build_parser() -> argparse.ArgumentParser:

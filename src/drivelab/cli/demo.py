@@ -9,11 +9,12 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="record expert data, train PilotNet, evaluate it on held-out tracks, write report.html",
-        description="record expert data, train PilotNet, evaluate it on held-out tracks, write report.html",
+        help="record expert data, train PilotNet, evaluate it on held-out tracks, train DQN on its features, write report.html",
+        description="record expert data, train PilotNet, evaluate it on held-out tracks, film a lap, train DQN (dqn-pre-cnn) "
+        "on the cloned network's features and evaluate it on the same tracks, write report.html",
     )
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (report.html and everything it shows)")
-    p.add_argument("--quick", action="store_true", help="a small run (about 2 minutes)")
+    p.add_argument("--quick", action="store_true", help="a small run (under 3 minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(handler=cmd_demo)
 

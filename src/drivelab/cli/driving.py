@@ -35,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="closed-loop evaluation with NVIDIA's autonomy metric: pilots side by side",
         description="Closed-loop evaluation with NVIDIA's autonomy metric. Each PILOT is 'expert' or a folder "
         "(a trained model, an RL run); all drive the same tracks, world and scenario under the same "
-        "intervention rule (> 1 m from the lane center, off road, collision; 6 s each).",
+        "intervention rule (> 1 m from the lane center, off road, collision, or stalled: under 1 m of progress "
+        "in 10 s with nothing in the way; 6 s each).",
     )
     p.add_argument("pilots", nargs="+", metavar="PILOT", help="'expert' or pilot folders")
     p.add_argument("--tracks", type=track_range, default=track_range("10000-10019"), help="track seeds (default 10000-10019, held out)")

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drivelab.cli.common import track_range
+from drivelab.rl.validate import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -30,6 +33,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--stop-after", type=int, default=None, help="stop (checkpointed, resumable with --resume) at this many env steps")
     t.add_argument("--threads", type=int, default=1, help="torch threads of the learner (default 1: fastest for these networks)")
+    t.add_argument(
+        "--eval-every",
+        type=int,
+        default=DEFAULT_EVAL_EVERY,
+        help=f"validate every N env steps and keep the best policy as OUT/best (default {DEFAULT_EVAL_EVERY}; 0: never)",
+    )
+    t.add_argument(
+        "--val-tracks",
+        type=track_range,
+        default=list(DEFAULT_VAL_TRACKS),
+        help=f"validation tracks, among the reserved 9990-9999 (never trained on; default "
+        f"{DEFAULT_VAL_TRACKS[0]}-{DEFAULT_VAL_TRACKS[-1]}), one lap each",
+    )
+    t.add_argument(
+        "--val-seconds",
+        type=float,
+        default=DEFAULT_VAL_MAX_SECONDS,
+        help=f"a validation drive ends after a lap or this many simulated seconds (default {DEFAULT_VAL_MAX_SECONDS:g})",
+    )
     t.set_defaults(handler=_train)
 
     a = rl.add_parser("agents", help="list the agents")
@@ -58,6 +80,9 @@ def _train(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             stop_after=args.stop_after,
             torch_threads=args.threads,
+            eval_every=args.eval_every,
+            val_tracks=tuple(args.val_tracks),
+            val_max_seconds=args.val_seconds,
         )
     )
     wall = state["wall_s"]
@@ -66,6 +91,15 @@ def _train(args: argparse.Namespace) -> int:
         f"({state['num_timesteps'] / max(wall, 1e-9):.0f} steps/s, learner {state['learner_s'] / max(wall, 1e-9):.0%} of the time); "
         f"curve in {args.out / 'learning_curve.png'}"
     )
+    from drivelab.rl.validate import read_best
+
+    best = read_best(args.out)
+    if best is not None:
+        print(
+            f"best checkpoint {args.out / 'best'}: {best.env_steps:,} steps, {best.clean_laps}/{best.tracks} clean validation laps, "
+            f"autonomy {best.autonomy_pct:.1f} %, RMSE {best.lateral_rmse_m:.3f} m (drivelab evaluate {args.out} drives it; "
+            f"{args.out / 'checkpoint'}: the last)"
+        )
     return 0
 
 

@@ -38,6 +38,7 @@ class Evaluation:
             "tracks": len(r),
             "elapsed_s": elapsed,
             "interventions": n,
+            "stalls": sum(x.stalls for x in r),
             "autonomy_pct": autonomy(n, elapsed, self.rule.penalty_s) if elapsed > 0 else 0.0,
             "mean_track_autonomy_pct": float(np.mean([x.autonomy_pct for x in r])) if r else 0.0,
             "clean_laps": sum(x.clean_laps for x in r),
@@ -165,7 +166,13 @@ def table(evals: list[Evaluation]) -> str:
 
 def write_json(evals: list[Evaluation], path: str | os.PathLike[str], sim_config: SimConfig | None = None) -> None:
     rule = evals[0].rule if evals else InterventionRule()
-    doc = {"intervention_offset_m": rule.offset_m, "penalty_s": rule.penalty_s, "pilots": [e.to_json() for e in evals]}
+    doc = {
+        "intervention_offset_m": rule.offset_m,
+        "penalty_s": rule.penalty_s,
+        "stall_s": rule.stall_s,
+        "stall_progress_m": rule.stall_progress_m,
+        "pilots": [e.to_json() for e in evals],
+    }
     if sim_config is not None:
         doc["world"] = asdict(sim_config.world)
         doc["scenario"] = asdict(sim_config.scenario)

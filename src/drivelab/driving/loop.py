@@ -17,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from drivelab.driving.interventions import InterventionRule, autonomy
+from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.scenario import Scenario, ScenarioConfig
 from drivelab.sim.simulator import GroundTruth, Simulator
 from drivelab.types import MPH_TO_MPS, Controls, Observation, Pilot
@@ -81,8 +82,9 @@ class DriveResult:
     mean_speed_mph: float
     off_road_steps: int
     collision_steps: int
-    interventions: int
+    interventions: int  #: all of them, stalls included
     scenario: str = "none"
+    stalls: int = 0  #: interventions for making no progress (see :class:`InterventionRule`)
     penalty_s: float = 6.0
     trajectory_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32), repr=False)
     offsets_m: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32), repr=False)
@@ -113,6 +115,7 @@ class DriveResult:
             "off_road_steps",
             "collision_steps",
             "interventions",
+            "stalls",
         )
         out = {k: getattr(self, k) for k in keys}
         out["autonomy_pct"] = self.autonomy_pct
@@ -126,6 +129,13 @@ def _cameras_needed(pilot: Pilot, parts: list[Part] | tuple[Part, ...], index: i
             if c not in names:
                 names.append(c)
     return names
+
+
+def _stalled(sim: Simulator, gt: GroundTruth, progress_m: np.ndarray, n: int, window: int, rule: InterventionRule) -> bool:
+    """Too little progress over the last ``window`` steps, with nothing in the way that the car should wait for."""
+    if progress_m[n] - progress_m[n - window] >= rule.stall_progress_m:
+        return False
+    return nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle, max_distance_m=rule.stall_blocked_m) is None
 
 
 def drive(
@@ -166,8 +176,11 @@ def drive(
     xy = np.zeros((max_steps, 2), np.float32)
     offsets = np.zeros(max_steps, np.float32)
     speeds = np.zeros(max_steps, np.float32)
+    progress_m = np.zeros(max_steps, np.float64)
+    stall_steps = round(intervention.stall_s / dt) if intervention is not None and intervention.stall_s else 0
+    last_stall = 0  # a stall window starts after the last stall intervention
     lap_times: list[float] = []
-    off_road = collision_steps = interventions = 0
+    off_road = collision_steps = interventions = stalls = 0
     intervention_xy: list[tuple[float, float]] = []
     by_time = laps >= 1 << 30
     bar = tqdm(
@@ -194,6 +207,11 @@ def drive(
             )
             controls = pilot.act(obs)
             hit = intervention is not None and intervention.triggered(gt)
+            progress_m[n] = gt.progress_m
+            if not hit and stall_steps and n - last_stall >= stall_steps and _stalled(sim, gt, progress_m, n, stall_steps, intervention):
+                hit = True
+                stalls += 1
+                last_stall = n
             step = Step(n, sim, obs, controls, getattr(pilot, "last_label", None), hit)
             for part in parts:
                 part.on_step(step)
@@ -233,6 +251,7 @@ def drive(
         collision_steps=int(collision_steps),
         interventions=interventions,
         scenario=sim.scenario.name,
+        stalls=stalls,
         penalty_s=intervention.penalty_s if intervention else 6.0,
         trajectory_xy=xy[:n].copy(),
         offsets_m=off.astype(np.float32),

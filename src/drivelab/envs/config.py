@@ -11,13 +11,14 @@ from drivelab.envs.observations import (
     CurvatureObservation,
     DictObservation,
     FlattenObservation,
+    ObstaclesObservation,
     StateObservation,
     WaypointsObservation,
 )
 from drivelab.envs.rewards import RewardConfig
 from drivelab.errors import ConfigError, UnknownNameError
 from drivelab.sim.camera import CameraConfig, select_cameras, udacity_rig
-from drivelab.sim.scenario import ScenarioConfig
+from drivelab.sim.scenario import SCENARIOS, ScenarioConfig
 from drivelab.sim.simulator import SimConfig
 from drivelab.sim.track import TrackConfig
 from drivelab.sim.vehicle import VehicleConfig
@@ -61,10 +62,18 @@ class EnvConfig:
     terminate_off_road: bool = True  #: end the episode when a wheel leaves the road
     max_lateral_offset_m: float | None = None  #: end the episode ("off_lane") beyond this |d|; None: never
     time_limit_s: float | None = None  #: truncate after this much simulated time; None: only the registration's limit
+    stall_s: float | None = None  #: end the episode ("stalled", a crash) after this long (s) without 1 m of progress; None: never
     track_pool: int = 4  #: prebuilt simulators of random training tracks (each ~170 MB); reset draws from them
     pool_refresh_episodes: int = 25  #: replace one pooled track by a new random one every this many episodes
     reward: RewardConfig = field(default_factory=RewardConfig.drive_v0)
     scenario: ScenarioConfig | None = None  #: obstacles placed at every reset (``reset(options={"scenario": ...})`` overrides)
+    scenarios: tuple[
+        str, ...
+    ] = ()  #: a named scenario drawn per episode with a training seed (0-9999): start at s = 0, end at its route's end
+    obstacles_ahead: int = 0  #: add ``obstacles``: the N nearest obstacles ahead from ground truth (:class:`ObstaclesObservation`)
+    passing_zone_m: tuple[float, float] | None = (
+        None  #: (ahead, behind) m: near an obstacle in the lane, no center term and no off-lane end
+    )
     world: WorldConfig = field(default_factory=WorldConfig)
     track_config: TrackConfig = field(default_factory=TrackConfig)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
@@ -92,10 +101,18 @@ class EnvConfig:
             value, low = getattr(self, name), (0 if name in ("waypoints", "track_pool") else 1)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{o}.{name} must be an integer >= {low}, got {value!r}")
-        for name in ("max_lateral_offset_m", "time_limit_s"):
+        for name in ("max_lateral_offset_m", "time_limit_s", "stall_s"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{o}.{name} must be a positive number or None, got {value!r}")
+        for name in self.scenarios:
+            if name not in SCENARIOS:
+                raise UnknownNameError(f"{o}.scenarios: scenario", name, list(SCENARIOS))
+        if isinstance(self.obstacles_ahead, bool) or not isinstance(self.obstacles_ahead, int) or not 0 <= self.obstacles_ahead <= 32:
+            raise ConfigError(f"{o}.obstacles_ahead must be an integer in [0, 32], got {self.obstacles_ahead!r}")
+        z = self.passing_zone_m
+        if z is not None and not (isinstance(z, tuple) and len(z) == 2 and all(isinstance(x, (int, float)) and 0 <= x <= 200 for x in z)):
+            raise ConfigError(f"{o}.passing_zone_m must be None or (ahead, behind) in metres within [0, 200], got {z!r}")
         if not isinstance(self.reward, RewardConfig):
             raise ConfigError(f"{o}.reward must be a RewardConfig, got {type(self.reward).__name__}")
         if self.scenario is not None and not isinstance(self.scenario, ScenarioConfig):
@@ -131,6 +148,7 @@ class EnvConfig:
             and not self.waypoints
             and self.flatten is None
             and not self.curvature_ahead_m
+            and not self.obstacles_ahead
             and self.image_key is None
         ):
             return parts[0][1]  # type: ignore[return-value]
@@ -140,6 +158,8 @@ class EnvConfig:
             parts.append(("waypoints", WaypointsObservation(self.waypoints, self.waypoint_spacing_m)))
         if self.curvature_ahead_m:
             parts.append(("curvature", CurvatureObservation(self.curvature_ahead_m)))
+        if self.obstacles_ahead:
+            parts.append(("obstacles", ObstaclesObservation(self.obstacles_ahead)))
         if self.state:
             parts.append(("state", StateObservation()))
         return DictObservation(tuple(parts))

@@ -9,14 +9,26 @@ import gymnasium as gym
 import numpy as np
 
 from drivelab.envs.config import EnvConfig
-from drivelab.envs.observations import STATE_HIGH
+from drivelab.envs.observations import STATE_HIGH, observe
 from drivelab.envs.pool import SimulatorPool
 from drivelab.envs.rewards import CRASH_REASONS, reward_terms
 from drivelab.errors import ConfigError, UnknownNameError
-from drivelab.sim.scenario import Scenario, ScenarioConfig
+from drivelab.sim.avoidance import footprint_half, nearest_in_path, obstacles_ahead
+from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, Scenario, ScenarioConfig
 from drivelab.sim.simulator import GroundTruth, Simulator
 
 __all__ = ["DriveEnv", "STATE_HIGH"]
+
+
+#: the stall rule's least progress (m) and the obstacle distance (m) within which waiting is right — the evaluator's
+#: defaults (:class:`drivelab.driving.InterventionRule`), so training and grading agree on what a stall is
+STALL_PROGRESS_M = 1.0
+STALL_BLOCKED_M = 25.0
+#: the ``clearance`` reward term: the lateral clearance (m) an obstacle is owed, as the avoiding expert keeps it,
+#: watched from CLEARANCE_AHEAD_M before the obstacle until the car has passed it (its near edge CLEARANCE_ALONG_M behind)
+CLEARANCE_M = 0.5
+CLEARANCE_AHEAD_M = 8.0
+CLEARANCE_ALONG_M = 8.0
 
 
 class DriveEnv(gym.Env):
@@ -59,7 +71,7 @@ class DriveEnv(gym.Env):
     ``config``: an :class:`EnvConfig`, or its fields as keywords (``track``, ``cameras``,
     ``camera_size``, ``state``, ``waypoints``, ``world``, ...). ``track``: a fixed track seed, or
     None: ``reset(seed=N)`` drives track N, and a reset without a seed draws a training track
-    (0..9999) from a pool of prebuilt ones. ``reset(options={"track": N, "scenario": S})``
+    (0..9989; 9990–9999 are reserved for RL validation) from a pool of prebuilt ones. ``reset(options={"track": N, "scenario": S})``
     picks a track and places a :class:`Scenario` or :class:`ScenarioConfig` on it.
 
     ## Version History
@@ -95,6 +107,7 @@ class DriveEnv(gym.Env):
         self._pool = SimulatorPool(self.sim_config, cfg.track_pool, cfg.pool_refresh_episodes)
         self._dt_s = self.sim_config.dt_s
         self.sim: Simulator | None = None
+        self._route_m: float | None = None
 
     # --- gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -112,12 +125,17 @@ class DriveEnv(gym.Env):
         else:
             self.sim = self._pool.random_training(self.np_random)
         scenario = options.get("scenario")
+        if scenario is None and cfg.scenarios:  # a named scenario with a training seed: its route starts at s = 0
+            name = cfg.scenarios[int(self.np_random.integers(len(cfg.scenarios)))]
+            scenario = ScenarioConfig(name, int(self.np_random.integers(HELDOUT_SCENARIO_SEED_START)))
         if scenario is None:  # a pooled simulator keeps the last episode's obstacles unless told otherwise
             scenario = self.sim_config.scenario
         if not isinstance(scenario, (Scenario, ScenarioConfig)):
             raise ConfigError(f"reset option 'scenario' must be a Scenario or a ScenarioConfig, got {type(scenario).__name__}")
-        s0 = float(self.np_random.uniform(0, self.sim.track.length_m)) if cfg.random_start else 0.0
+        s0 = float(self.np_random.uniform(0, self.sim.track.length_m)) if cfg.random_start and not cfg.scenarios else 0.0
         gt = self.sim.reset(s_m=s0, scenario=scenario)
+        self._route_m = self.sim.scenario.route_m if cfg.scenarios else None
+        self._stall_anchor = (gt.time_s, gt.progress_m)
         self._half_lane_m = self.sim.track.config.lane_width_m / 2
         self._top_speed_mps = self.sim.vehicle.config.top_speed_mps
         return self._observe(gt), self._info(gt, None, {})
@@ -136,27 +154,78 @@ class DriveEnv(gym.Env):
             if cruise and k:
                 c = self.action_type.to_controls(action, gt.speed_mps)
             gt = self.sim.step(c.throttle, c.steering, c.brake)
-            terminated, truncated, reason = self._episode_end(gt)
-            for k, val in reward_terms(self.config.reward, prev, gt, reason, self._top_speed_mps, self._half_lane_m, self._dt_s).items():
+            passing, intrusion = self._near_obstacles(gt)
+            terminated, truncated, reason = self._episode_end(gt, passing)
+            r = reward_terms(
+                self.config.reward,
+                prev,
+                gt,
+                reason,
+                self._top_speed_mps,
+                self._half_lane_m,
+                self._dt_s,
+                pay_center=not passing,
+                clearance_intrusion=intrusion,
+            )
+            for k, val in r.items():
                 terms[k] = terms.get(k, 0.0) + val
             if terminated or truncated:
                 break
         return self._observe(gt), float(sum(terms.values())), terminated, truncated, self._info(gt, reason, terms)
 
-    def _episode_end(self, gt: GroundTruth) -> tuple[bool, bool, str | None]:
+    def _episode_end(self, gt: GroundTruth, passing: bool = False) -> tuple[bool, bool, str | None]:
         """(terminated, truncated, reason): the one place that decides when an episode ends."""
         cfg = self.config
         if gt.collision:
             return True, False, "collision"
         if gt.off_road and cfg.terminate_off_road:
             return True, False, "off_road"
-        if cfg.max_lateral_offset_m is not None and abs(gt.lateral_offset_m) > cfg.max_lateral_offset_m:
+        if cfg.max_lateral_offset_m is not None and abs(gt.lateral_offset_m) > cfg.max_lateral_offset_m and not passing:
             return True, False, "off_lane"
         if gt.lap >= cfg.laps:
             return True, False, "laps_completed"
+        if self._route_m is not None and gt.progress_m >= self._route_m:
+            return True, False, "route_completed"
+        if cfg.stall_s is not None and self._stalled(gt, cfg.stall_s):
+            return True, False, "stalled"
         if cfg.time_limit_s is not None and gt.time_s >= cfg.time_limit_s - 1e-9:
             return False, True, "time_limit"
         return False, False, None
+
+    def _near_obstacles(self, gt: GroundTruth) -> tuple[bool, float]:
+        """(passing, intrusion): an obstacle in the car's lane within the passing zone, where leaving the lane
+        center is allowed; and how far the car is inside the clearance of an obstacle beside or just ahead of
+        it, as a share of ``CLEARANCE_M`` (0: clear, 1: touching), for the ``clearance`` reward term."""
+        zone = self.config.passing_zone_m
+        assert self.sim is not None
+        if zone is None or not self.sim.scenario.obstacles:
+            return False, 0.0
+        ahead_m, behind_m = zone
+        passing, intrusion = False, 0.0
+        half_car_m = self.sim.config.vehicle.width_m / 2
+        for o in obstacles_ahead(self.sim.track, self.sim.scenario, gt):
+            if o.in_lane and -behind_m <= o.distance_m <= ahead_m:
+                passing = True
+            if -CLEARANCE_ALONG_M <= o.distance_m <= CLEARANCE_AHEAD_M:
+                half_w = footprint_half(self.sim.scenario.obstacles[o.index].at_time(gt.time_s))[1]
+                gap = abs(o.lateral_m - gt.lateral_offset_m) - half_w - half_car_m
+                intrusion = max(intrusion, min(1.0, max(0.0, (CLEARANCE_M - gap) / CLEARANCE_M)))
+        return passing, intrusion
+
+    def _stalled(self, gt: GroundTruth, stall_s: float) -> bool:
+        """No metre of progress for ``stall_s`` (the evaluator's stall rule) while nothing blocks the path.
+
+        Without it, standing still (reward 0) is a trap an agent whose first drives crash falls into."""
+        t0, s0 = self._stall_anchor
+        if gt.progress_m - s0 >= STALL_PROGRESS_M:
+            self._stall_anchor = (gt.time_s, gt.progress_m)
+            return False
+        if gt.time_s - t0 < stall_s - 1e-9:
+            return False
+        assert self.sim is not None
+        if nearest_in_path(self.sim.track, self.sim.scenario, gt, self.sim.config.vehicle, max_distance_m=STALL_BLOCKED_M) is not None:
+            return False  # waiting before an obstacle in the path is right
+        return True
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.sim is None:
@@ -167,7 +236,7 @@ class DriveEnv(gym.Env):
     def _observe(self, gt: GroundTruth) -> Any:
         assert self.sim is not None
         frames = {n: self.sim.render_camera(n) for n in self.camera_names}
-        return self.observation_type.observe(frames, gt, self.sim.track)
+        return observe(self.observation_type, frames, gt, self.sim.track, self.sim.scenario)
 
     def _info(self, gt: GroundTruth, reason: str | None, terms: dict[str, float]) -> dict[str, Any]:
         assert self.sim is not None

@@ -42,6 +42,7 @@ def lane_follow_config(
         random_start=True,
         max_lateral_offset_m=1.0,
         time_limit_s=120.0,
+        stall_s=10.0,
         track_pool=4,
         pool_refresh_episodes=25,
         reward=lane_follow_reward(),
@@ -60,7 +61,7 @@ class LaneFollowEnv(DriveEnv):
 
     ## Description
     The source paper's lane-following MDP (its §6.1, after Pérez-Gil et al. 2022) on drivelab's
-    procedural tracks: each episode a random training track (seeds 0–9999, from a pool of
+    procedural tracks: each episode a random training track (seeds 0–9989, from a pool of
     prebuilt simulators), a random start on the right lane, at rest.
 
     ## Action Space

@@ -21,6 +21,8 @@ import numpy as np
 from gymnasium import spaces
 
 from drivelab.errors import ConfigError
+from drivelab.sim.avoidance import footprint_half, obstacles_ahead
+from drivelab.sim.scenario import Scenario
 from drivelab.sim.simulator import GroundTruth
 from drivelab.sim.track import Track
 from drivelab.types import Observation
@@ -165,6 +167,50 @@ class CurvatureObservation:
         return np.clip(np.asarray(k, np.float32), -CURVATURE_LIMIT_INV_M, CURVATURE_LIMIT_INV_M)
 
 
+#: the per-obstacle values of :class:`ObstaclesObservation`
+OBSTACLE_FEATURES = ("present", "ahead_m", "lateral_m", "half_width_m", "speed_mps")
+
+
+@dataclass(frozen=True)
+class ObstaclesObservation:
+    """The ``count`` nearest obstacles from ``behind_m`` behind to ``range_m`` ahead, nearest first, from the
+    simulator's ground truth (what the obstacle-avoiding expert knows), flattened:
+    ``Box(-100, 100, (5 · count,), float32)``.
+
+    Per obstacle: present (1; an empty slot is (0, range_m, 0, 0, 0)), ahead_m (front bumper to the
+    obstacle's near edge along the road; negative beside or behind), lateral_m (the obstacle's center
+    relative to the car, left +), half_width_m (of its footprint across the road), speed_mps.
+    """
+
+    count: int = 4
+    range_m: float = 40.0
+    behind_m: float = 8.0
+    cameras: tuple[str, ...] = ()
+    needs_scenario: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.count, int) or not 1 <= self.count <= 32:
+            raise ConfigError(f"ObstaclesObservation.count must be an integer in [1, 32], got {self.count!r}")
+        if not 1.0 <= self.range_m <= 100.0 or not 0.0 <= self.behind_m <= 50.0:
+            raise ConfigError(
+                f"ObstaclesObservation: range_m must be in [1, 100] m and behind_m in [0, 50] m, got {self.range_m!r}, {self.behind_m!r}"
+            )
+
+    def space(self) -> spaces.Box:
+        n = len(OBSTACLE_FEATURES) * self.count
+        return spaces.Box(-WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M, (n,), np.float32)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None = None) -> np.ndarray:
+        out = np.zeros((self.count, len(OBSTACLE_FEATURES)), np.float32)
+        out[:, 1] = self.range_m
+        if scenario is not None and scenario.obstacles:
+            near = [o for o in obstacles_ahead(track, scenario, gt) if -self.behind_m <= o.distance_m <= self.range_m]
+            for slot, o in enumerate(near[: self.count]):
+                half_w = footprint_half(scenario.obstacles[o.index].at_time(gt.time_s))[1]
+                out[slot] = (1.0, o.distance_m, o.lateral_m - gt.lateral_offset_m, half_w, o.speed_mps)
+        return np.clip(out.reshape(-1), -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)
+
+
 @dataclass(frozen=True)
 class DictObservation:
     """Several named parts: ``Dict({key: part.space()})``."""
@@ -181,12 +227,26 @@ class DictObservation:
     def space(self) -> spaces.Dict:
         return spaces.Dict({k: p.space() for k, p in self.parts})
 
-    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> dict[str, Any]:
-        return {k: p.observe(frames, gt, track) for k, p in self.parts}
+    @property
+    def needs_scenario(self) -> bool:
+        return any(getattr(p, "needs_scenario", False) for _, p in self.parts)
+
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None = None) -> dict[str, Any]:
+        return {
+            k: p.observe(frames, gt, track, scenario) if getattr(p, "needs_scenario", False) else p.observe(frames, gt, track)
+            for k, p in self.parts
+        }
+
+
+def observe(obs_type: ObservationType, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None) -> Any:
+    """``obs_type.observe``, handing the scenario to the types that see obstacles."""
+    if getattr(obs_type, "needs_scenario", False):
+        return obs_type.observe(frames, gt, track, scenario)  # type: ignore[call-arg]
+    return obs_type.observe(frames, gt, track)
 
 
 def observe_from(obs_type: ObservationType, observation: Observation, who: str = "an RL pilot") -> Any:
-    """The observation ``obs_type`` builds from a drive loop's :class:`Observation` (frames + ground truth + track)."""
+    """The observation ``obs_type`` builds from a drive loop's :class:`Observation` (frames + ground truth + track + scenario)."""
     gt = observation.require_ground_truth(who)
     frames = {name: observation.frame(name) for name in obs_type.cameras}
-    return obs_type.observe(frames, gt, observation.track)  # type: ignore[arg-type]
+    return observe(obs_type, frames, gt, observation.track, observation.scenario)  # type: ignore[arg-type]

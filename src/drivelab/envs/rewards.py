@@ -12,12 +12,15 @@ center        |d| / (w/2): distance from the lane center, in half lane widths   
 heading       1 − cos φ: misalignment with the lane                                        −0.5 / 0
 overspeed     max(0, v − v_limit) / v_top, v_limit = ``speed_limit_mps`` (0: none)          −2.0, 10 mph / 0
 lane_speed    (v / v_top)(cos φ − |sin φ| − |d| / (w/2)): Pérez-Gil et al.'s reward        0 / +1.0
-crash         1 on the step the episode ends off the lane or road or in a collision        −20 / −10
+clearance     intrusion into an obstacle's 0.5 m lateral clearance, 0..1 (passing zone only)   0 / 0 (dqn-avoid −0.5)
+crash         1 on the step the episode ends off the lane or road, in a collision or       −20 / −10
+              stalled (no metre of progress in 10 s, LaneFollow-v0 only)
 lap           1 per lap completed in this step                                             +10 / 0
 ============  =========================================================================  ==========================
 
 On the crash step only the crash term is paid (as Drive-v0 always did). Progress is signed,
-so driving backwards costs; standing still earns nothing; weaving drives a longer path for the
+so driving backwards costs; standing still earns nothing and, in LaneFollow-v0, ends the episode
+after 10 s with the crash penalty (as the evaluator counts a stall as an intervention); weaving drives a longer path for the
 same Δs and pays the center and heading terms — so lane driving earns the most (tested).
 With ``overspeed`` = −2 and a speed limit, each m/s above the limit costs twice what progress
 pays for it: the reward per step peaks at the limit (lane driving at 20 mph earns less than at
@@ -32,7 +35,7 @@ from dataclasses import dataclass, fields
 from drivelab.errors import ConfigError
 from drivelab.sim.simulator import GroundTruth
 
-CRASH_REASONS = ("collision", "off_road", "off_lane")
+CRASH_REASONS = ("collision", "off_road", "off_lane", "stalled")
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,7 @@ class RewardConfig:
     overspeed: float = 0.0  #: per unit of max(0, v − speed_limit_mps) / v_top (needs ``speed_limit_mps`` > 0)
     speed_limit_mps: float = 0.0  #: the speed above which ``overspeed`` is paid; 0: no limit (the term is left out)
     lane_speed: float = 0.0  #: per unit of the Pérez-Gil lane reward
+    clearance: float = 0.0  #: per unit of intrusion into an obstacle's 0.5 m clearance (0..1), beside or just ahead of it
     crash: float = -20.0  #: once, when the episode ends off the lane/road or in a collision
     lap: float = 10.0  #: per completed lap
 
@@ -63,16 +67,28 @@ class RewardConfig:
 
 
 def reward_terms(
-    config: RewardConfig, prev: GroundTruth, gt: GroundTruth, end_reason: str | None, top_speed_mps: float, half_lane_m: float, dt_s: float
+    config: RewardConfig,
+    prev: GroundTruth,
+    gt: GroundTruth,
+    end_reason: str | None,
+    top_speed_mps: float,
+    half_lane_m: float,
+    dt_s: float,
+    pay_center: bool = True,
+    clearance_intrusion: float = 0.0,
 ) -> dict[str, float]:
-    """The named terms of one simulator step ``prev`` → ``gt`` (weights applied, zero weights left out)."""
+    """The named terms of one simulator step ``prev`` → ``gt`` (weights applied, zero weights left out).
+
+    ``pay_center`` False: the car is passing an obstacle in its lane (the env's passing zone), where leaving
+    the lane center is right, so the center term is not paid; once it is behind, the term pulls the car back.
+    ``clearance_intrusion``: how far the car is inside an obstacle's 0.5 m clearance (0..1), for ``clearance``."""
     if end_reason in CRASH_REASONS:
         return {"crash": float(config.crash)} if config.crash else {}
     terms: dict[str, float] = {}
     phi, d = gt.heading_error_rad, abs(gt.lateral_offset_m)
     if config.progress:
         terms["progress"] = float(config.progress * (gt.progress_m - prev.progress_m) / (top_speed_mps * dt_s))
-    if config.center:
+    if config.center and pay_center:
         terms["center"] = config.center * d / half_lane_m
     if config.heading:
         terms["heading"] = config.heading * (1.0 - math.cos(phi))
@@ -80,6 +96,8 @@ def reward_terms(
         terms["overspeed"] = config.overspeed * max(gt.speed_mps - config.speed_limit_mps, 0.0) / top_speed_mps
     if config.lane_speed:
         terms["lane_speed"] = config.lane_speed * gt.speed_mps / top_speed_mps * (math.cos(phi) - abs(math.sin(phi)) - d / half_lane_m)
+    if config.clearance and clearance_intrusion > 0:
+        terms["clearance"] = config.clearance * clearance_intrusion
     if config.lap and gt.lap > prev.lap:
         terms["lap"] = config.lap * (gt.lap - prev.lap)
     return terms

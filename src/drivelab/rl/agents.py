@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
+from drivelab.envs.lane_follow import lane_follow_reward
 from drivelab.errors import ConfigError, UnknownNameError
 
 
@@ -87,6 +88,22 @@ QLEARN_STEERING = (-0.6, -0.4, -0.25, -0.1, 0.0, 0.1, 0.25, 0.4, 0.6)
 QLEARN_CURVATURE_AHEAD_M = (3.0,)
 #: Q-learning's cruise speeds: 5 and 10 mph (LaneFollow-v0's speed limit)
 QLEARN_SPEEDS_MPS = (2.2352, 4.4704)
+#: dqn-pre-cnn's actions: steering × target speed under the cruise control (``CruiseAction``), 9 × 2 = 18.
+#: The paper's pedal table cannot hold the 10 mph limit: its lowest non-zero throttle, 0.5, settles at ~25 mph,
+#: so a DQN agent on it drove at 24 mph and left the lane in bends. A target speed of 5 or 10 mph keeps every
+#: action at or below the limit, and the finer steering near 0 (the steepest bend needs ~0.3) steers without weaving.
+DQN_CRUISE = (("action", "cruise"), ("steering_values", QLEARN_STEERING), ("speed_values_mps", QLEARN_SPEEDS_MPS))
+#: dqn-avoid's training episodes: a scenario drawn per episode ("none": plain lane following). Not road_blocked:
+#: its route ends before the blocked road, so an agent would never be asked to stop there (the expert's job)
+AVOID_SCENARIOS = ("none", "lane_box", "lane_cones", "stopped_car", "lane_blocked", "shoulder", "slow_vehicle")
+#: (ahead, behind) m around an obstacle in the lane where the center term is off and leaving the lane ends nothing.
+#: Ahead: the obstacle observation's whole range (40 m) — with 30 m, an agent that began to swerve on first sight
+#: of an obstacle was ended "off_lane" before the zone began (most episodes after 60k steps of a 100k run). Behind:
+#: 20 m is ~4.5 s at 10 mph, inside the 5 s the AGV metric allows to be back within 0.3 m of the lane center
+AVOID_PASSING_ZONE_M = (40.0, 20.0)
+#: the ``clearance`` term's weight: fully inside an obstacle's 0.5 m clearance costs 1.5x what progress pays at 10 mph,
+#: a dense signal long before the collision's one-off −20
+AVOID_CLEARANCE_WEIGHT = -0.5
 
 AGENTS: dict[str, AgentSpec] = {
     a.name: a
@@ -137,11 +154,28 @@ AGENTS: dict[str, AgentSpec] = {
         AgentSpec(
             "dqn-pre-cnn",
             "dqn",
-            "DQN on a cloned PilotNet's conv trunk (frozen; --pretrained MODEL_DIR) + (v, d, φ)",
+            "DQN on a cloned PilotNet's conv trunk (frozen; --pretrained MODEL_DIR) + (v, d, φ); 9 steering × 2 cruise speeds (5, 10 mph)",
             "pretrained",
             "pilotnet",
             DQNConfig(buffer_size=20_000, learning_starts=1_000, exploration_fraction=0.2),
             20_000,
+            DQN_CRUISE,
+        ),
+        AgentSpec(
+            "dqn-avoid",
+            "dqn",
+            "DQN on waypoints + the 4 nearest obstacles (ground truth) + (v, d, φ), trained on obstacle scenarios: pass and come back",
+            "waypoints",
+            "vector",
+            DQNConfig(net_arch=(256, 256), learning_rate=5e-4, buffer_size=100_000, exploration_fraction=0.2),
+            100_000,
+            (
+                *DQN_CRUISE,
+                ("scenarios", AVOID_SCENARIOS),
+                ("obstacles_ahead", 4),
+                ("passing_zone_m", AVOID_PASSING_ZONE_M),
+                ("reward", replace(lane_follow_reward(), clearance=AVOID_CLEARANCE_WEIGHT)),
+            ),
         ),
         AgentSpec(
             "sac",

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from stable_baselines3 import DQN, SAC
+from stable_baselines3.common.logger import Logger
 
 from drivelab.errors import ConfigError
 from drivelab.rl.agents import AgentSpec, DQNConfig, SACConfig
@@ -128,7 +129,7 @@ def build_model(
     )
     if isinstance(hyper, DQNConfig):
         cls = DoubleDQN if hyper.double_dqn else DQN
-        return cls(
+        model = cls(
             **common,
             target_update_interval=hyper.target_update_interval,
             exploration_fraction=hyper.exploration_fraction,
@@ -136,4 +137,9 @@ def build_model(
             exploration_final_eps=hyper.exploration_final_eps,
             max_grad_norm=hyper.max_grad_norm,
         )
-    return SAC(**common, tau=hyper.tau)
+    else:
+        model = SAC(**common, tau=hyper.tau)
+    # SB3's learn() otherwise configures a logger of its own, which creates an empty /tmp/SB3-<date> folder on every
+    # call (stable_baselines3.common.logger.configure): the run folder has its own records, so log to nowhere
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model

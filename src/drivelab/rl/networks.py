@@ -16,7 +16,8 @@ from torch import nn
 from drivelab.errors import ConfigError
 
 #: divisors that bring each vector part to about [-1, 1]: state (v m/s, d m, φ rad), waypoints (m), curvature (1/m)
-VECTOR_SCALES = {"state": (10.0, 1.0, 0.5), "waypoints": 20.0, "flatten": 1.0, "curvature": 0.05}
+#: obstacles: per obstacle (present, ahead m, lateral m, half width m, speed m/s), repeated for each one
+VECTOR_SCALES = {"state": (10.0, 1.0, 0.5), "waypoints": 20.0, "flatten": 1.0, "curvature": 0.05, "obstacles": (1.0, 20.0, 2.0, 1.0, 5.0)}
 
 
 def _vector_keys(space: gym.spaces.Dict) -> list[str]:
@@ -33,7 +34,10 @@ class _Scaled(nn.Module):
         for k in self.keys:
             n = space.spaces[k].shape[0]
             s = VECTOR_SCALES.get(k, 1.0)
-            scales.append(np.broadcast_to(np.asarray(s, np.float32), (n,)) if np.ndim(s) == 0 else np.asarray(s, np.float32))
+            per = np.asarray(s, np.float32).reshape(-1)
+            if n % per.size:
+                raise ConfigError(f"the scales of {k!r} ({per.size} values) do not divide its {n} values")
+            scales.append(np.tile(per, n // per.size))  # one value for all, or one per item of a repeated record
         self.register_buffer("scale", torch.as_tensor(np.concatenate(scales) if scales else np.zeros(0, np.float32)))
         self.size = int(self.scale.numel())
 

@@ -3,6 +3,10 @@
 The pilot builds exactly the observation its env built in training (the same observation type,
 from the drive loop's center frame at the rig's size and the ground truth), repeats each
 action for the env's ``frame_skip`` steps and maps it to controls with the env's action type.
+
+Which checkpoint drives: ``RUN/best`` (the best validation score, see :mod:`drivelab.rl.validate`)
+when the run has one, else the last (``RUN/checkpoint``). ``drivelab evaluate RUN/checkpoint``
+drives the last one explicitly, ``RUN/best`` the best.
 """
 
 from __future__ import annotations
@@ -16,21 +20,46 @@ import numpy as np
 from drivelab.driving.pilots import PilotKind, PilotOptions
 from drivelab.envs import lane_follow_config
 from drivelab.envs.observations import observe_from
-from drivelab.errors import IncompatibleModelError
+from drivelab.errors import IncompatibleModelError, MissingFileError
 from drivelab.rl.agents import agent_spec
 from drivelab.rl.checkpoint import is_run_dir, read_run
 from drivelab.types import Controls, Observation
 
+#: sub-folders of a run that hold a policy: ``drivelab evaluate RUN/best`` or ``RUN/checkpoint`` (the last)
+CHECKPOINT_NAMES = ("best", "checkpoint")
+
+
+def run_and_checkpoint(path: str | Path) -> tuple[Path, str | None]:
+    """``RUN`` -> (RUN, None: the default checkpoint); ``RUN/best`` or ``RUN/checkpoint`` -> (RUN, that name)."""
+    p = Path(path)
+    if p.name in CHECKPOINT_NAMES and not is_run_dir(p) and is_run_dir(p.parent):
+        return p.parent, p.name
+    return p, None
+
+
+def default_checkpoint(run: Path) -> str:
+    """``best`` when the run has a validated best checkpoint, else ``checkpoint`` (the last)."""
+    from drivelab.rl.validate import LAST_DIR, best_dir
+
+    best = best_dir(run)
+    return best.name if best is not None else LAST_DIR
+
 
 class RLPilot:
-    def __init__(self, run_dir: str | Path) -> None:
+    """``checkpoint``: a sub-folder of the run (``best``, ``checkpoint`` = the last); None: best if any, else the last."""
+
+    def __init__(self, run_dir: str | Path, checkpoint: str | None = None) -> None:
         run = Path(run_dir)
         meta = read_run(run)
+        self.checkpoint = checkpoint or default_checkpoint(run)
+        if not (run / self.checkpoint / "state.json").is_file():
+            raise MissingFileError(run / self.checkpoint / "state.json", "no such checkpoint in this RL run (train it first)")
         if meta.get("foreign_env"):
             raise IncompatibleModelError(f"{run}: trained on {meta['env_id']}, not on drivelab's LaneFollow-v0: it cannot drive here")
         self.name, self.meta = run.name, meta
         self.spec = agent_spec(meta["agent"])
         kw = dict(meta["env_kwargs"])
+        kw.pop("reward", None)  # a pilot needs no reward (and run.json holds it as plain JSON)
         vf, image_size = kw.pop("vf"), tuple(kw.pop("image_size", (84, 84)))
         kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in kw.items()}  # JSON lists back to the config's tuples
         cfg = lane_follow_config(vf, image_size, **kw)  # type: ignore[arg-type]
@@ -45,19 +74,25 @@ class RLPilot:
         self.env_config = cfg
         self.observation_type = cfg.observation_type()
         self.action_type = cfg.action_type()
-        self.cameras: tuple[str, ...] = tuple(self.observation_type.cameras)
+        self._cameras: tuple[str, ...] = tuple(self.observation_type.cameras)
         self._trunk = None
         if self.spec.vf == "pretrained" and "pilotnet" in (meta.get("observation_space") or {}):
             from drivelab.rl.envs import FrozenTrunk
             from drivelab.rl.train import PRETRAINED_DIR
 
             self._trunk = FrozenTrunk(run / PRETRAINED_DIR)  # the frozen trunk the agent's features came from in training
-        self._policy = _load_policy(run, meta, self.spec, self.observation_type, self.action_type)
+        self._policy = _load_policy(run / self.checkpoint, run, meta, self.spec, self.observation_type, self.action_type)
         self.reset()
 
     def reset(self) -> None:
         self._held: Any = None
         self._left = 0
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The frames the next :meth:`act` needs: none while it holds an action (the drive loop renders only these),
+        which halves the rendering at ``frame_skip`` = 2 and changes nothing the agent sees."""
+        return () if self._held is not None and self._left > 0 else self._cameras
 
     def act(self, observation: Observation) -> Controls:
         """The agent's action, held for ``frame_skip`` steps as in the env (a cruise action's pedals follow the speed)."""
@@ -73,9 +108,8 @@ class RLPilot:
         return self.action_type.to_controls(self._held, observation.speed_mps)
 
 
-def _load_policy(run: Path, meta: dict[str, Any], spec: Any, obs_type: Any, action_type: Any) -> Any:
-    """obs -> action of the run's last checkpoint (greedy)."""
-    ckpt = run / "checkpoint"
+def _load_policy(ckpt: Path, run: Path, meta: dict[str, Any], spec: Any, obs_type: Any, action_type: Any) -> Any:
+    """obs -> action of the checkpoint folder ``ckpt`` of ``run`` (greedy)."""
     if spec.algorithm == "qlearning":
         from safetensors.numpy import load_file
 
@@ -151,7 +185,18 @@ def _load_policy(run: Path, meta: dict[str, Any], spec: Any, obs_type: Any, acti
 
 def load(path: Path, options: PilotOptions) -> RLPilot:
     """The :class:`PilotKind` loader (``options.speed_mph`` does not apply: the agent chooses its throttle)."""
-    return RLPilot(path)
+    run, checkpoint = run_and_checkpoint(path)
+    return RLPilot(run, checkpoint)
 
 
-PILOT_KIND = PilotKind(name="rl", description="an RL run folder from drivelab rl train", recognizes=is_run_dir, load=load)
+def recognizes(path: Path) -> bool:
+    """An RL run folder, or its ``best`` / ``checkpoint`` sub-folder."""
+    return is_run_dir(run_and_checkpoint(path)[0])
+
+
+PILOT_KIND = PilotKind(
+    name="rl",
+    description="an RL run folder from drivelab rl train (its best checkpoint; RUN/checkpoint: the last)",
+    recognizes=recognizes,
+    load=load,
+)

@@ -4,6 +4,11 @@ One folder per run (see :mod:`drivelab.rl.checkpoint` for its files). A run resu
 ``--resume`` continues from its last checkpoint with the same step count, ε schedule, target
 network, optimizer moments and (unless ``--no-replay``) replay buffer; the episode in progress
 at the interruption is lost, and RNG streams restart from the seed and the step count.
+
+Every ``eval_every`` env steps (and at the end of the run) the policy is validated on reserved
+training-range tracks and the best-scoring one is kept as ``RUN/best/`` (:mod:`drivelab.rl.validate`);
+the RL pilot drives that one by default. Validation rows go to ``learning_curve.csv`` beside the
+episodes (``val_*`` columns) and the validation time is kept out of ``wall_s`` (``validation_s``).
 """
 
 from __future__ import annotations
@@ -32,8 +37,22 @@ from drivelab.rl.checkpoint import (
     save_tensors,
     write_json,
 )
+from drivelab.rl.validate import (
+    CANDIDATE_DIR,
+    DEFAULT_EVAL_EVERY,
+    DEFAULT_VAL_MAX_SECONDS,
+    DEFAULT_VAL_TRACKS,
+    ValidationScore,
+    check_val_tracks,
+    promote,
+    read_best,
+    validate,
+)
 
-CURVE_FIELDS = ("env_steps", "wall_s", "episode", "return", "length", "progress_m", "lap_fraction", "laps", "end_reason", "track")
+EPISODE_FIELDS = ("env_steps", "wall_s", "episode", "return", "length", "progress_m", "lap_fraction", "laps", "end_reason", "track")
+#: a validation row (``episode`` empty): clean laps of laps driven on the validation tracks, autonomy, RMSE, speed, 1 if it became the best
+VAL_FIELDS = ("val_clean_laps", "val_laps", "val_autonomy_pct", "val_rmse_m", "val_mph", "val_best")
+CURVE_FIELDS = EPISODE_FIELDS + VAL_FIELDS
 
 
 @dataclass(frozen=True)
@@ -56,6 +75,9 @@ class TrainOptions:
     stop_after: int | None = None  #: stop (checkpointed, resumable) once the run reaches this many env steps: time-boxed runs, tests
     env_overrides: tuple[tuple[str, Any], ...] = ()  #: EnvConfig fields for LaneFollow-v0 (e.g. a fixed easy track in tests)
     torch_threads: int = 1  #: torch intra-op threads of the learner: 1 is fastest for these small networks (7x on a busy 2-core machine)
+    eval_every: int = DEFAULT_EVAL_EVERY  #: env steps between validations that keep the best checkpoint (0: none)
+    val_tracks: tuple[int, ...] = DEFAULT_VAL_TRACKS  #: validation tracks (reserved training-range seeds 9990–9999), one lap each
+    val_max_seconds: float | None = DEFAULT_VAL_MAX_SECONDS  #: a validation drive ends after a lap or this much simulated time
 
 
 def _describe_space(space: Any) -> Any:
@@ -76,30 +98,129 @@ def _hyper(spec: AgentSpec, opts: TrainOptions) -> Any:
 
 
 class CurveWriter:
-    """learning_curve.csv, one row per episode (appended on resume), and its plot."""
+    """learning_curve.csv, one row per episode and per validation (appended on resume), and its plot."""
 
     def __init__(self, out: Path, resume: bool) -> None:
         self.path = out / "learning_curve.csv"
-        if not resume or not self.path.exists():
-            with self.path.open("w", newline="") as f:
-                csv.writer(f).writerow(CURVE_FIELDS)
+        rows = read_curve(self.path) if resume else []
+        if not resume or not self.path.exists() or _header(self.path) != list(CURVE_FIELDS):
+            # a fresh curve, or one written before the validation columns: rewrite it with today's header
+            tmp = self.path.with_suffix(".csv.tmp")
+            with tmp.open("w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(CURVE_FIELDS)
+                w.writerows([[r.get(k) or "" for k in CURVE_FIELDS] for r in rows])
+            tmp.replace(self.path)
         self.rows = read_curve(self.path)
 
     def add(self, row: dict[str, Any]) -> None:
+        row = {k: row.get(k, "") for k in CURVE_FIELDS}
         self.rows.append(row)
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow([row[k] for k in CURVE_FIELDS])
 
     def recent(self, key: str, n: int = 10) -> float:
-        vals = [float(r[key]) for r in self.rows[-n:]]
+        vals = [float(r[key]) for r in episode_rows(self.rows)[-n:]]
         return float(np.mean(vals)) if vals else float("nan")
 
 
+def _header(path: Path) -> list[str]:
+    with path.open(newline="") as f:
+        return next(csv.reader(f), [])
+
+
 def read_curve(path: Path) -> list[dict[str, Any]]:
+    """The rows of learning_curve.csv (episodes and validations; see :func:`episode_rows`, :func:`validation_rows`)."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
+
+
+def episode_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in rows if r.get("episode") not in (None, "")]
+
+
+def validation_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in rows if r.get("val_laps") not in (None, "")]
+
+
+def check_validation_options(opts: TrainOptions) -> None:
+    """Bad validation options fail before the run folder is touched."""
+    if isinstance(opts.eval_every, bool) or not isinstance(opts.eval_every, int) or opts.eval_every < 0:
+        raise ConfigError(f"--eval-every must be an integer >= 0 (0: no validation), got {opts.eval_every!r}")
+    if opts.eval_every:
+        check_val_tracks(opts.val_tracks)
+        m = opts.val_max_seconds
+        if m is not None and not (isinstance(m, (int, float)) and math.isfinite(m) and m > 0):
+            raise ConfigError(f"--val-seconds must be a positive number of seconds, got {m!r}")
+
+
+class Validator:
+    """Validates the policy every ``eval_every`` env steps and keeps the best one as ``RUN/best``."""
+
+    def __init__(self, out: Path, opts: TrainOptions, curve: CurveWriter, state: dict[str, Any], step: int) -> None:
+        import shutil
+
+        check_validation_options(opts)
+        self.out, self.every, self.curve = out, opts.eval_every, curve
+        self.tracks = check_val_tracks(opts.val_tracks) if self.every else ()
+        self.max_seconds = opts.val_max_seconds
+        self.best: ValidationScore | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
+        self.total_s = float(state.get("validation_s", 0.0))
+        self.session_s = 0.0
+        self.last_at = int(state.get("validated_at", -1))
+        self.next_at = (step // self.every + 1) * self.every if self.every else math.inf
+        shutil.rmtree(out / CANDIDATE_DIR, ignore_errors=True)  # left by an interrupted validation
+
+    def due(self, step: int) -> bool:
+        return step >= self.next_at
+
+    def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> ValidationScore:
+        """Save the policy with ``save_candidate(folder)``, grade it, promote it if it is the best so far."""
+        import shutil
+
+        self.next_at = (step // self.every + 1) * self.every
+        cand = self.out / CANDIDATE_DIR
+        shutil.rmtree(cand, ignore_errors=True)
+        cand.mkdir()
+        save_candidate(cand)
+        score = validate(self.out, CANDIDATE_DIR, step, self.tracks, self.max_seconds)
+        is_best = score.beats(self.best)
+        if is_best:
+            promote(self.out, cand, score)
+            self.best = score
+        else:
+            shutil.rmtree(cand, ignore_errors=True)
+        self.total_s += score.eval_s
+        self.session_s += score.eval_s
+        self.last_at = step
+        self.curve.add(
+            {
+                "env_steps": step,
+                "wall_s": round(wall_s, 2),
+                "val_clean_laps": score.clean_laps,
+                "val_laps": score.tracks,
+                "val_autonomy_pct": score.autonomy_pct,
+                "val_rmse_m": score.lateral_rmse_m,
+                "val_mph": score.mean_speed_mph,
+                "val_best": int(is_best),
+            }
+        )
+        if log is not None:
+            log(
+                f"validation at {step:,} steps: {score.clean_laps}/{score.tracks} clean laps, autonomy {score.autonomy_pct:.1f} %, "
+                f"RMSE {score.lateral_rmse_m:.3f} m, {score.mean_speed_mph:.1f} mph ({score.eval_s:.0f} s)"
+                + ("  -> best" if is_best else "")
+            )
+        return score
+
+    def state(self) -> dict[str, Any]:
+        return {"validation_s": self.total_s, "validated_at": self.last_at}
+
+    def postfix(self) -> str:
+        b = self.best
+        return f"  best {b.clean_laps}/{b.tracks} @{b.env_steps // 1000}k" if b is not None else ""
 
 
 def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
@@ -108,8 +229,27 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = read_curve(csv_path)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharey="row")
+    every = read_curve(csv_path)
+    rows, vals = episode_rows(every), validation_rows(every)
+    fig, axes = plt.subplots(3 if vals else 2, 2, figsize=(10, 9.5 if vals else 6.5), sharey="row")
+    if vals:  # clean laps (%) and autonomy on the validation tracks, the best checkpoint ringed
+        vx = np.array([float(r["env_steps"]) for r in vals])
+        vw = np.array([float(r["wall_s"]) for r in vals]) / 60
+        clean = np.array([100 * float(r["val_clean_laps"]) / max(float(r["val_laps"]), 1) for r in vals])
+        auto = np.array([float(r["val_autonomy_pct"]) for r in vals])
+        best = np.array([r["val_best"] == "1" for r in vals])
+        for j, (x, xlabel) in enumerate(((vx, "env steps"), (vw, "wall time (min, validation excluded)"))):
+            ax = axes[2, j]
+            ax.plot(x, clean, "o-", color="tab:green", label="clean laps %")
+            ax.plot(x, auto, "s--", ms=4, color="tab:purple", label="autonomy %")
+            for k, xb in enumerate(x[best]):  # the policies that became RUN/best
+                ax.axvline(xb, color="black", ls=":", lw=1, label="new best checkpoint" if k == 0 else None)
+            ax.set_ylim(-3, 103)
+            ax.set_xlim(left=0)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(f"validation, {vals[-1]['val_laps']} track(s)")
+            ax.grid(alpha=0.3)
+        axes[2, 0].legend(loc="lower right", fontsize=8)
     if rows:
         steps = np.array([float(r["env_steps"]) for r in rows])
         wall = np.array([float(r["wall_s"]) for r in rows]) / 60
@@ -177,6 +317,7 @@ def train(opts: TrainOptions) -> dict[str, Any]:
     spec = agent_spec(opts.agent)
     steps = check_positive_int("--steps", opts.steps if opts.steps is not None else spec.default_steps)
     check_positive_int("--envs", opts.n_envs)
+    check_validation_options(opts)
     if spec.vf == "pretrained" and not opts.pretrained and not opts.resume:
         raise ConfigError(f"agent {spec.name} needs --pretrained MODEL_DIR (a model folder from drivelab train)")
     if opts.env_id is not None and spec.algorithm == "qlearning":
@@ -216,6 +357,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
         if opts.freeze:  # the frozen trunk's features come from a copy of the cloned model kept in the run folder
             features_from = str(_copy_pretrained(opts.pretrained, out) if not opts.resume else out / PRETRAINED_DIR)
     env = make_vec_env(spec, opts.n_envs, opts.seed, opts.env_id, features_from=features_from, **dict(opts.env_overrides))
+    caller_threads = torch.get_num_threads()
     try:
         model = build_model(spec, env, opts.seed, hyper, pretrained=pretrained, freeze=opts.freeze)
         meta = _run_meta(spec, opts, hyper, steps, model.observation_space, model.action_space)
@@ -239,24 +381,35 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
         model.train = timed_train  # type: ignore[method-assign]
 
         start_wall, wall0 = time.perf_counter(), float(state.get("wall_s", 0.0))
+        validator = Validator(out, opts, curve, state, int(model.num_timesteps))
         episodes = {"n": int(state.get("episodes", 0))}
         returns = np.zeros(opts.n_envs)
         lengths = np.zeros(opts.n_envs, int)
         bar = tqdm(total=steps, initial=model.num_timesteps, unit="step", disable=not opts.progress, dynamic_ncols=True, desc=spec.name)
         next_ckpt = {"at": (model.num_timesteps // opts.checkpoint_every + 1) * opts.checkpoint_every}
 
+        def train_wall() -> float:  # training wall time, validations excluded
+            return wall0 + time.perf_counter() - start_wall - validator.session_s
+
         def snapshot() -> dict[str, Any]:
             return {
                 "num_timesteps": int(model.num_timesteps),
                 "episodes": episodes["n"],
-                "wall_s": wall0 + time.perf_counter() - start_wall,
+                "wall_s": train_wall(),
                 "learner_s": learner["s"],
                 "replay_bytes": replay_bytes(model.observation_space, model.action_space, hyper.buffer_size, opts.n_envs),
+                **validator.state(),
             }
 
         def checkpoint() -> None:
             save_sb3_checkpoint(model, out / "checkpoint", snapshot(), opts.save_replay)
             plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} (seed {opts.seed})")
+
+        def run_validation() -> None:
+            def save(folder: Path) -> None:  # the policy only: no optimizer moments, no replay
+                save_sb3_policy(model, folder, snapshot())
+
+            validator.run(int(model.num_timesteps), train_wall(), save, log=bar.write if opts.progress else None)
 
         class Progress(BaseCallback):
             def _on_step(self) -> bool:
@@ -272,7 +425,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
                         curve.add(
                             {
                                 "env_steps": int(model.num_timesteps),
-                                "wall_s": round(wall0 + time.perf_counter() - start_wall, 2),
+                                "wall_s": round(train_wall(), 2),
                                 "episode": episodes["n"],
                                 "return": round(float(returns[i]), 4),
                                 "length": int(lengths[i]),
@@ -289,9 +442,12 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
                     eps = getattr(model, "exploration_rate", None)
                     bar.set_postfix_str(
                         f"return {curve.recent('return'):.1f}  lap {curve.recent('lap_fraction'):.0%}"
-                        + (f"  ε {eps:.2f}" if eps is not None else ""),
+                        + (f"  ε {eps:.2f}" if eps is not None else "")
+                        + validator.postfix(),
                         refresh=False,
                     )
+                if validator.due(model.num_timesteps):
+                    run_validation()
                 if model.num_timesteps >= next_ckpt["at"]:
                     next_ckpt["at"] += opts.checkpoint_every
                     checkpoint()
@@ -309,11 +465,14 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
             checkpoint()
             bar.close()
             raise
+        if validator.every and model.num_timesteps >= steps and validator.last_at != model.num_timesteps:
+            run_validation()  # the final policy competes too
         bar.close()
         checkpoint()
         return snapshot()
     finally:
         env.close()
+        torch.set_num_threads(caller_threads)  # a caller in the same process (the demo) keeps its own setting
 
 
 PRETRAINED_DIR = "pretrained"  #: in a run folder: the cloned model whose frozen trunk makes a dqn-pre-cnn agent's features
@@ -335,16 +494,27 @@ def _copy_pretrained(model_dir: str | None, out: Path) -> Path:
     return dst
 
 
-def save_sb3_checkpoint(model: Any, ckpt: Path, state: dict[str, Any], with_replay: bool) -> None:
+def _policy_tensors(model: Any) -> dict[str, Any]:
     tensors = dict(model.policy.state_dict())
+    if getattr(model, "log_ent_coef", None) is not None:
+        tensors["sac.log_ent_coef"] = model.log_ent_coef.detach()
+    return tensors
+
+
+def save_sb3_policy(model: Any, folder: Path, state: dict[str, Any]) -> None:
+    """The weights and state.json only: what the RL pilot loads (``RUN/best``)."""
+    save_tensors(_policy_tensors(model), folder / "model.safetensors")
+    write_json(folder / "state.json", dict(state, policy_only=True))
+
+
+def save_sb3_checkpoint(model: Any, ckpt: Path, state: dict[str, Any], with_replay: bool) -> None:
+    tensors = _policy_tensors(model)
     opt_tensors: dict[str, Any] = {}
     opt_meta: dict[str, Any] = {}
     for name, opt in _optimizers(model).items():
         t, m = optimizer_tensors(name, opt)
         opt_tensors.update(t)
         opt_meta[name] = m
-    if getattr(model, "log_ent_coef", None) is not None:
-        tensors["sac.log_ent_coef"] = model.log_ent_coef.detach()
     save_tensors(tensors, ckpt / "model.safetensors")
     save_tensors(opt_tensors, ckpt / "optimizers.safetensors") if opt_tensors else None
     state = dict(
@@ -435,21 +605,34 @@ def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path)
     curve = CurveWriter(out, opts.resume)
     step, episodes = int(state["num_timesteps"]), int(state["episodes"])
     wall0, t0, learner = float(state["wall_s"]), time.perf_counter(), float(state.get("learner_s", 0.0))
+    validator = Validator(out, opts, curve, state, step)
+
+    def train_wall() -> float:  # training wall time, validations excluded
+        return wall0 + time.perf_counter() - t0 - validator.session_s
 
     def snapshot() -> dict[str, Any]:
         return {
             "num_timesteps": step,
             "episodes": episodes,
-            "wall_s": wall0 + time.perf_counter() - t0,
+            "wall_s": train_wall(),
             "learner_s": learner,
             "exploration_rate": epsilon(cfg, step, steps),
             "replay_bytes": 0,
+            **validator.state(),
         }
 
+    def save_table(folder: Path) -> None:
+        tmp = folder / "qtable.tmp.safetensors"
+        save_file({"q": table.q}, str(tmp))
+        tmp.replace(folder / "qtable.safetensors")
+        write_json(folder / "state.json", snapshot())
+
     def checkpoint() -> None:
-        save_file({"q": table.q}, str(ckpt / "qtable.safetensors"))
-        write_json(ckpt / "state.json", snapshot())
+        save_table(ckpt)
         plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} (seed {opts.seed})")
+
+    def run_validation() -> None:
+        validator.run(step, train_wall(), save_table, log=bar.write if opts.progress else None)
 
     bar = tqdm(total=steps, initial=step, unit="step", disable=not opts.progress, dynamic_ncols=True, desc=spec.name)
     obs, info = env.reset(seed=opts.seed + episodes)
@@ -471,7 +654,7 @@ def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path)
                 curve.add(
                     {
                         "env_steps": step,
-                        "wall_s": round(wall0 + time.perf_counter() - t0, 2),
+                        "wall_s": round(train_wall(), 2),
                         "episode": episodes,
                         "return": round(ret, 4),
                         "length": length,
@@ -483,17 +666,22 @@ def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path)
                     }
                 )
                 bar.set_postfix_str(
-                    f"return {curve.recent('return'):.1f}  lap {curve.recent('lap_fraction'):.0%}  ε {epsilon(cfg, step, steps):.2f}",
+                    f"return {curve.recent('return'):.1f}  lap {curve.recent('lap_fraction'):.0%}  ε {epsilon(cfg, step, steps):.2f}"
+                    + validator.postfix(),
                     refresh=False,
                 )
                 obs, info = env.reset()
                 s, ret, length = grid.index_obs(obs), 0.0, 0
+            if validator.due(step):
+                run_validation()
             if step % opts.checkpoint_every == 0:
                 checkpoint()
     except KeyboardInterrupt:
         checkpoint()
         bar.close()
         raise
+    if validator.every and step >= steps and validator.last_at != step:
+        run_validation()  # the final table competes too
     bar.close()
     checkpoint()
     return snapshot()

@@ -1,0 +1,246 @@
+"""The camera-only avoiding pilot: cloned steering that passes obstacles, and the camera warning as the speed's input.
+
+A pilot folder (kind ``agv-camera``) holds
+
+- ``agv_pilot.json`` — the card: format, the two parts' sub-folders, the speed policy;
+- ``steering/`` — a PilotNet model folder (``drivelab train``) cloned from the avoiding expert's
+  recordings with obstacles (:func:`drivelab.agv.record.record_scenarios`): it steers around
+  what blocks the lane and back;
+- ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
+  in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
+  can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
+  stops and waits; a slower car: it follows, the cap settling where the gap holds), and brakes
+  in the protective field of :class:`~drivelab.driving.agv.WarningLogic`. An obstacle the
+  steering has moved away from leaves the path, and the cap lifts.
+
+Both look at the center frame only: :meth:`CameraAvoidingPilot.act` hands its parts an
+observation holding just that frame, the speed and the time, so neither can read the
+simulator's ground truth. Every file is JSON or safetensors; loading executes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from drivelab import _validate as v
+from drivelab.agv.perception import PerceptionEstimator
+from drivelab.cloning.pilot import ModelPilot, SteeringModel
+from drivelab.driving.agv import ObstacleEstimate, WarningLogic
+from drivelab.driving.pilots import PilotKind, PilotOptions
+from drivelab.driving.speed import split_throttle
+from drivelab.errors import FileFormatError, MissingFileError
+from drivelab.sim.camera import CameraConfig
+from drivelab.types import MPH_TO_MPS, Controls, Observation
+
+PILOT_FORMAT = "drivelab-agv-camera-pilot"
+PILOT_FORMAT_VERSION = 1
+PILOT_CARD = "agv_pilot.json"
+STEERING_DIR, PERCEPTION_DIR = "steering", "perception"
+
+
+@dataclass(frozen=True)
+class SpeedPolicyConfig:
+    """How the camera's obstacle estimate limits the speed."""
+
+    gap_m: float = 3.0  #: stand this far (front bumper to obstacle) before an obstacle that stays in the path
+    decel_mps2: float = 2.0  #: the cap lets the car stop within the distance left at this deceleration ...
+    time_gap_s: float = 1.0  #: ... and keeps this time gap to it (following a slower car)
+    hold_s: float = 0.6  #: an in-path estimate that drops out is kept this long, its distance dead-reckoned
+    max_opening_mps: float = 3.0  #: the estimated distance may grow at most this fast (a lead driving away)
+    kp: float = 0.1  #: throttle per mph of speed error (drive.py's)
+    ki: float = 0.002  #: per frame (drive.py's); the integral is held while the cap brakes
+    brake_gain: float = 0.5  #: brake per m/s above the cap
+
+    def __post_init__(self) -> None:
+        o = "SpeedPolicyConfig"
+        for f in ("gap_m", "decel_mps2", "time_gap_s", "max_opening_mps", "brake_gain"):
+            v.positive(o, f, getattr(self, f))
+        for f in ("hold_s", "kp", "ki"):
+            v.non_negative(o, f, getattr(self, f))
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, object], path: str | os.PathLike[str]) -> SpeedPolicyConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise FileFormatError(path, f"field 'speed' has unknown settings {unknown}; known: {sorted(known)}")
+        try:
+            return cls(**raw)  # type: ignore[arg-type]
+        except (TypeError, ValueError) as e:
+            raise FileFormatError(path, f"field 'speed': {e}") from None
+
+
+class SpeedPolicy:
+    """Set speed, capped by the distance to the obstacle in the path: ``min(√(2·a·(d − gap)), (d − gap)/τ)``."""
+
+    def __init__(self, config: SpeedPolicyConfig, set_mps: float) -> None:
+        self.config, self.set_mps = config, set_mps
+        self.reset()
+
+    def reset(self) -> None:
+        self.distance_m = math.inf  #: the tracked distance to the obstacle in the path (inf: none)
+        self._seen_s: float | None = None
+        self._time_s: float | None = None
+        self.integral = 0.0
+        self.cap_mps = math.inf
+
+    def track(self, estimate: ObstacleEstimate, speed_mps: float, time_s: float) -> float:
+        """The tracked distance: the estimate, no faster-growing than a lead could drive away; dead-reckoned when it drops out."""
+        cfg = self.config
+        dt = 0.0 if self._time_s is None else max(time_s - self._time_s, 0.0)
+        self._time_s = time_s
+        prev = self.distance_m - speed_mps * dt if math.isfinite(self.distance_m) else math.inf
+        if estimate.in_path and math.isfinite(estimate.distance_m):
+            d = estimate.distance_m
+            if math.isfinite(prev):
+                d = min(d, prev + (speed_mps + cfg.max_opening_mps) * dt)
+            self.distance_m, self._seen_s = max(d, 0.0), time_s
+        elif self._seen_s is not None and time_s - self._seen_s <= cfg.hold_s and math.isfinite(prev):
+            self.distance_m = max(prev, 0.0)
+        else:
+            self.distance_m, self._seen_s = math.inf, None
+        return self.distance_m
+
+    def controls(self, speed_mps: float, stop: bool) -> tuple[float, float]:
+        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully."""
+        cfg = self.config
+        room = self.distance_m - cfg.gap_m
+        cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / cfg.time_gap_s))
+        self.cap_mps = cap
+        if stop:
+            return 0.0, 1.0
+        target = min(self.set_mps, cap)
+        err_mph = (target - speed_mps) / MPH_TO_MPS
+        if target < self.set_mps and speed_mps > target + 0.1:  # the cap brakes: hold the integral
+            if target < 0.05:
+                return 0.0, 1.0
+            return 0.0, min(1.0, cfg.brake_gain * (speed_mps - target))
+        self.integral = max(self.integral + err_mph, 0.0)
+        return split_throttle(cfg.kp * err_mph + cfg.ki * self.integral)
+
+
+@dataclass(frozen=True)
+class PilotCard:
+    path: str
+    steering: str
+    perception: str
+    speed: SpeedPolicyConfig
+    raw: dict
+
+    @classmethod
+    def read(cls, path: str | os.PathLike[str]) -> PilotCard:
+        p = Path(path)
+        try:
+            raw = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise MissingFileError(p, f"missing: an agv-camera pilot folder needs {PILOT_CARD}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise FileFormatError(p, f"not valid JSON ({e})") from None
+        if not isinstance(raw, dict):
+            raise FileFormatError(p, "expected a JSON object")
+        if raw.get("format") != PILOT_FORMAT:
+            raise FileFormatError(p, f"field 'format' is {raw.get('format')!r}, expected {PILOT_FORMAT!r}")
+        version = raw.get("format_version")
+        if not isinstance(version, int) or not 1 <= version <= PILOT_FORMAT_VERSION:
+            raise FileFormatError(p, f"field 'format_version' must be an integer 1-{PILOT_FORMAT_VERSION}, got {version!r}")
+        parts = {}
+        for key, default in (("steering", STEERING_DIR), ("perception", PERCEPTION_DIR)):
+            sub = raw.get(key, default)
+            if not isinstance(sub, str) or Path(sub).is_absolute() or ".." in Path(sub).parts or not sub:
+                raise FileFormatError(p, f"field {key!r} must name a sub-folder of the pilot folder, got {sub!r}")
+            parts[key] = sub
+        speed = raw.get("speed", {})
+        if not isinstance(speed, dict):
+            raise FileFormatError(p, f"field 'speed' must be an object, got {type(speed).__name__}")
+        return cls(os.fspath(p), parts["steering"], parts["perception"], SpeedPolicyConfig.from_dict(speed, p), raw)
+
+
+def write_pilot_card(folder: str | os.PathLike[str], speed: SpeedPolicyConfig | None = None, extra: dict | None = None) -> Path:
+    from drivelab._io import atomic_write_text
+
+    doc = {
+        "format": PILOT_FORMAT,
+        "format_version": PILOT_FORMAT_VERSION,
+        "steering": STEERING_DIR,
+        "perception": PERCEPTION_DIR,
+        "speed": asdict(speed or SpeedPolicyConfig()),
+        **(extra or {}),
+    }
+    path = Path(folder) / PILOT_CARD
+    atomic_write_text(path, json.dumps(doc, indent=2))
+    return path
+
+
+def is_pilot_folder(path: Path) -> bool:
+    return (path / PILOT_CARD).is_file()
+
+
+class CameraAvoidingPilot:
+    """Cloned steering (PilotNet) + the camera warning on the speed; center camera only, no ground truth."""
+
+    cameras = ("center",)
+
+    def __init__(
+        self,
+        steering: ModelPilot,
+        perception: PerceptionEstimator,
+        speed_mph: float = 9.0,
+        config: SpeedPolicyConfig | None = None,
+        name: str = "agv-camera",
+    ) -> None:
+        self.steering, self.perception = steering, perception
+        self.config = config or SpeedPolicyConfig()
+        self.speed_mph, self.name = speed_mph, name
+        self.policy = SpeedPolicy(self.config, speed_mph * MPH_TO_MPS)
+        self.logic = WarningLogic()
+        self.state = "clear"
+        self.estimate = ObstacleEstimate(False)
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike[str], speed_mph: float = 9.0, backend: str = "auto") -> CameraAvoidingPilot:
+        d = Path(folder)
+        card = PilotCard.read(d / PILOT_CARD)
+        steering_dir, perception_dir = d / card.steering, d / card.perception
+        for sub, what in ((steering_dir, "a PilotNet model folder"), (perception_dir, "an obstacle perception model folder")):
+            if not sub.is_dir():
+                raise MissingFileError(sub, f"missing: {d / PILOT_CARD} names it as {what}")
+        steering = ModelPilot(SteeringModel(steering_dir, backend), speed_mph)
+        return cls(steering, PerceptionEstimator(perception_dir), speed_mph, card.speed, name=d.name)
+
+    def check_rig(self, rig: Mapping[str, CameraConfig]) -> None:
+        self.steering.check_rig(rig)
+
+    def reset(self) -> None:
+        self.steering.reset()
+        self.perception.reset()
+        self.policy.reset()
+        self.logic.reset()
+        self.state, self.estimate = "clear", ObstacleEstimate(False)
+
+    def act(self, observation: Observation) -> Controls:
+        # the parts see the center frame, the speed and the time: nothing of the simulator's ground truth
+        seen = Observation(frames={"center": observation.frame("center")}, speed_mps=observation.speed_mps, time_s=observation.time_s)
+        steer = self.steering.act(seen).steering
+        self.estimate = self.perception.estimate(seen)
+        v_mps, t_s = seen.speed_mps, seen.time_s
+        self.state = self.logic.update(self.estimate, v_mps, t_s)
+        self.policy.track(self.estimate, v_mps, t_s)
+        throttle, brake = self.policy.controls(v_mps, stop=self.state == "stop" and math.isfinite(self.policy.distance_m))
+        return Controls(throttle=throttle, steering=steer, brake=brake)
+
+
+def load_pilot(path: Path, options: PilotOptions) -> CameraAvoidingPilot:
+    return CameraAvoidingPilot.load(path, speed_mph=options.speed_mph, backend=options.backend)
+
+
+PILOT_KIND = PilotKind(
+    name="agv-camera",
+    description="a camera-only avoiding pilot from drivelab agv train-pilot (agv_pilot.json + steering/ + perception/)",
+    recognizes=is_pilot_folder,
+    load=load_pilot,
+)

@@ -1,0 +1,170 @@
+"""Recordings for cloning an avoiding driver: the avoiding expert over obstacle scenarios, in the Udacity format.
+
+:func:`record_scenarios` drives ``expert-avoid`` (ground truth: it passes, stops, follows) over
+tracks × named scenarios × scenario seeds and appends every drive to one recording folder
+(``driving_log.csv``, ``IMG/``, ``drivelab.json``, and ``obstacles.csv`` with the nearest in-path
+obstacle of each row) that ``drivelab train`` reads as any other. Only training tracks
+(< 10000) and training scenario seeds (< 10000) are accepted: the held-out ones grade the pilot.
+The logged command is the expert's clean label, so steering noise makes recovery data.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from drivelab.data.record import Recorder
+from drivelab.driving.agv import route_time_limit_s
+from drivelab.driving.loop import drive
+from drivelab.driving.parts import RecorderPart
+from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.errors import ConfigError, FileFormatError, MissingFileError
+from drivelab.sim.camera import select_cameras
+from drivelab.sim.expert import ExpertConfig
+from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, ScenarioConfig, scenario_info
+from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.types import MPH_TO_MPS
+
+HELDOUT_TRACK_START = 10000  #: tracks from here on are held out (as the cloning benchmarks use them)
+
+
+def check_training_split(tracks: Sequence[int], seeds: Sequence[int], what: str = "recording") -> None:
+    """Refuse held-out tracks or scenario seeds for training data (they grade the pilots)."""
+    bad_t = [t for t in tracks if t >= HELDOUT_TRACK_START]
+    bad_s = [s for s in seeds if s >= HELDOUT_SCENARIO_SEED_START]
+    if bad_t:
+        raise ConfigError(
+            f"{what}: tracks {bad_t[:5]} are held out (>= {HELDOUT_TRACK_START}); train on tracks 0-{HELDOUT_TRACK_START - 1}"
+        )
+    if bad_s:
+        raise ConfigError(
+            f"{what}: scenario seeds {bad_s[:5]} are held out (>= {HELDOUT_SCENARIO_SEED_START}); "
+            f"train on seeds 0-{HELDOUT_SCENARIO_SEED_START - 1}"
+        )
+    if not tracks or not seeds:
+        raise ConfigError(f"{what}: give at least one track and one scenario seed")
+
+
+def record_scenarios(
+    out_dir: str | os.PathLike[str],
+    tracks: Sequence[int],
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    fps: float = 10.0,
+    noise_std: float = 0.05,
+    speed_mph: float = 9.0,
+    cameras: tuple[str, ...] = ("center", "left", "right"),
+    sim_config: SimConfig | None = None,
+    progress: bool = True,
+    max_seconds: float = 75.0,
+) -> dict:
+    """Drive the avoiding expert over tracks × scenarios × seeds and append every frame to ``out_dir``. Returns a summary."""
+    from tqdm import tqdm
+
+    check_training_split(tracks, seeds)
+    for name in scenarios:
+        scenario_info(name)  # an unknown name lists the valid ones
+    cfg = sim_config or SimConfig()
+    select_cameras(cfg.cameras, list(cameras))
+    if fps > 1 / cfg.dt_s + 1e-9:
+        cfg = replace(cfg, dt_s=1.0 / fps)
+    wall = time.perf_counter()
+    rec = Recorder(out_dir, cameras=cameras, fps=fps, relative_paths=True)
+    drives = 0
+    bar = tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc="recording", disable=not progress)
+    try:
+        for t in tracks:
+            sim = Simulator(t, cfg)
+            for name in scenarios:
+                for seed in seeds:
+                    sc = ScenarioConfig(name, seed).build(sim.track)
+                    route = sc.route_m or sim.track.length_m
+                    # the route at the set speed (and a few seconds of standing before a blocked road), at most max_seconds
+                    limit = min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds)
+                    if sc.moving:  # following a slower car takes longer
+                        limit = min(route_time_limit_s(route, speed_mph * MPH_TO_MPS, [o.speed_mps for o in sc.obstacles]), max_seconds)
+                    settings = {
+                        "scenario": name,
+                        "scenario_seed": seed,
+                        "noise_std": noise_std,
+                        "speed_mph": speed_mph,
+                        "pilot": "expert-avoid",
+                    }
+                    part = RecorderPart(rec, settings)
+                    pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=t * 7919 + seed)
+                    drive(sim, pilot, laps=None, max_seconds=limit, parts=[part], scenario=sc, progress=False)
+                    drives += 1
+                    bar.update(1)
+                    bar.set_postfix(rows=rec.rows)
+    finally:
+        bar.close()
+        rec.close()
+    return {"rows": rec.rows, "drives": drives, "out": os.fspath(out_dir), "wall_s": time.perf_counter() - wall}
+
+
+PASSING_SCENARIOS = ("lane_box", "lane_cones", "stopped_car", "lane_blocked")
+
+
+def split_passing(
+    recording: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    lane_every: int = 4,
+    offset_m: float = 0.25,
+    near_m: float = 15.0,
+) -> tuple[Path, Path, int, int]:
+    """Split a recording from :func:`record_scenarios` into its passing rows and a thinned rest, as two logs.
+
+    Passing rows: the car more than ``offset_m`` off its lane center, or an in-path obstacle within
+    ``near_m`` in a scenario where the car should pass. The rest keeps every ``lane_every``-th
+    row. Both logs point at the recording's images (absolute paths) and copy its
+    ``drivelab.json``; training on ``[rest, passing, passing, passing]`` oversamples passing ×3.
+    Returns (passing folder, rest folder, passing rows, rest rows).
+    """
+    import csv
+    import io
+    import shutil
+
+    from drivelab._io import atomic_write_text
+
+    src = Path(recording)
+    need = [src / n for n in ("driving_log.csv", "ground_truth.csv", "obstacles.csv", "drivelab.json")]
+    for p in need:
+        if not p.is_file():
+            raise MissingFileError(
+                p, f"missing: {src} is not a recording from drivelab agv record (it needs {', '.join(q.name for q in need)})"
+            )
+    with open(need[0], newline="") as f:
+        log = [r for r in csv.reader(f) if r and not r[0].startswith("center")]
+    with open(need[1], newline="") as f:
+        gt = {r["center"]: r for r in csv.DictReader(f)}
+    with open(need[2], newline="") as f:
+        ob = {r["center"]: r for r in csv.DictReader(f)}
+    if lane_every < 1:
+        raise ValueError(f"lane_every must be >= 1, got {lane_every}")
+    base = src.resolve()
+    passing, rest = [], []
+    for i, row in enumerate(log):
+        g, o = gt.get(row[0]), ob.get(row[0])
+        if g is None or o is None:
+            raise FileFormatError(need[1] if g is None else need[2], f"no row for {row[0]} of {need[0]}")
+        off = abs(float(g["lateral_offset_m"])) > offset_m
+        near = o["scenario"] in PASSING_SCENARIOS and o["in_path"] == "1" and float(o["distance_m"]) < near_m
+        absolute = [str(base / p) if p and not Path(p).is_absolute() else p for p in row[:3]] + row[3:]
+        if off or near:
+            passing.append(absolute)
+        elif i % lane_every == 0:
+            rest.append(absolute)
+    out = Path(out_dir)
+    folders = []
+    for name, rows in (("passing", passing), ("rest", rest)):
+        d = out / name
+        d.mkdir(parents=True, exist_ok=True)
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerows(rows)
+        atomic_write_text(d / "driving_log.csv", buf.getvalue())
+        shutil.copyfile(need[3], d / "drivelab.json")
+        folders.append(d)
+    return folders[0], folders[1], len(passing), len(rest)

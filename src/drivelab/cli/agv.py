@@ -1,0 +1,259 @@
+"""``drivelab agv``: obstacle behaviour — recordings with scenarios, the camera perception, the camera-only avoiding pilot."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from drivelab.cli.common import seed_range, track_range
+
+_SCENARIOS_HELP = (
+    "comma-separated scenario names or 'all' (lane_box, lane_cones, stopped_car, lane_blocked, road_blocked, shoulder, slow_vehicle)"
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "agv",
+        help="obstacles: record the avoiding expert, train the camera perception and the camera-only avoiding pilot",
+        description="Obstacle behaviour (docs/agv.md): record the avoiding expert over obstacle scenarios, train and calibrate "
+        "the camera's obstacle perception, and train the camera-only avoiding pilot (drivelab evaluate DIR --scenario all grades it).",
+    )
+    agv = p.add_subparsers(dest="agv_command", required=True, metavar="SUBCOMMAND")
+
+    r = agv.add_parser("record", help="record expert-avoid over tracks × scenarios × seeds (Udacity format + obstacles.csv)")
+    r.add_argument("--out", type=Path, required=True, help="recording folder (appended to)")
+    r.add_argument("--tracks", type=track_range, default=track_range("0-15"), help="training tracks (< 10000; default 0-15)")
+    r.add_argument("--scenarios", default="all", help=_SCENARIOS_HELP)
+    r.add_argument("--seeds", type=seed_range, default=seed_range("0"), help="training scenario seeds (< 10000; default 0)")
+    r.add_argument("--fps", type=float, default=10.0, help="recorded frames per simulated second (default 10)")
+    r.add_argument("--noise", type=float, default=0.05, help="steering noise of the driven expert (the label stays clean)")
+    r.add_argument("--speed", type=float, default=9.0, help="set speed in mph (default 9)")
+    r.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
+    r.set_defaults(handler=cmd_record)
+
+    tp = agv.add_parser(
+        "train-perception",
+        help="collect auto-labelled frames, train the obstacle CNN, choose its threshold on validation tracks",
+        description="Collect center frames labelled by the simulator on training tracks, train the obstacle perception CNN, then "
+        "choose the in-path threshold on validation drives over other training tracks (never held-out ones) and store it, with "
+        "the table it was chosen from, in model.json.",
+    )
+    tp.add_argument("--out", type=Path, required=True, help="model folder (model.safetensors + model.json)")
+    tp.add_argument("--tracks", type=track_range, default=track_range("0-9"), help="training tracks (default 0-9)")
+    tp.add_argument("--seeds", type=seed_range, default=seed_range("0-1"), help="scenario seeds, avoiding expert (default 0-1)")
+    tp.add_argument(
+        "--plain-seeds", type=seed_range, default=None, help="more seeds driven by the plain expert straight at the obstacles (e.g. 2-3)"
+    )
+    tp.add_argument(
+        "--val-tracks", type=track_range, default=track_range("10-11"), help="validation tracks for the threshold (default 10-11)"
+    )
+    tp.add_argument("--val-seeds", type=seed_range, default=seed_range("0"), help="validation scenario seeds (default 0)")
+    tp.add_argument("--max-false-per-km", type=float, default=0.05, help="the threshold keeps false warnings at most this (default 0.05)")
+    tp.add_argument("--epochs", type=int, default=8)
+    tp.add_argument("--max-seconds", type=float, default=600.0, help="training time cap (default 600)")
+    tp.add_argument("--every", type=int, default=6, help="keep every n-th frame (default 6)")
+    tp.add_argument("--seed", type=int, default=0)
+    tp.add_argument("--no-scenery", action="store_true")
+    tp.set_defaults(handler=cmd_train_perception)
+
+    c = agv.add_parser("calibrate", help="choose a perception model's threshold on validation drives of training tracks")
+    c.add_argument("model", type=Path, help="a perception model folder")
+    c.add_argument("--val-tracks", type=track_range, default=track_range("10-11"))
+    c.add_argument("--val-seeds", type=seed_range, default=seed_range("0"))
+    c.add_argument("--max-false-per-km", type=float, default=0.05)
+    c.add_argument("--no-scenery", action="store_true")
+    c.set_defaults(handler=cmd_calibrate)
+
+    tr = agv.add_parser(
+        "train-pilot",
+        help="the camera-only avoiding pilot: PilotNet on expert-avoid recordings + a perception model for the speed",
+        description="Train PilotNet (drivelab train's pipeline) on recordings from 'drivelab agv record' into OUT/steering, copy "
+        "the perception model into OUT/perception, and write OUT/agv_pilot.json. Drive or grade it with drivelab evaluate OUT.",
+    )
+    tr.add_argument("data", nargs="+", type=Path, help="recording folders from drivelab agv record")
+    tr.add_argument("--perception", type=Path, required=True, help="a perception model folder (drivelab agv train-perception)")
+    tr.add_argument("--out", type=Path, required=True, help="pilot folder")
+    tr.add_argument("--epochs", type=int, default=8)
+    tr.add_argument("--batch", type=int, default=64)
+    tr.add_argument("--lr", type=float, default=3e-4)
+    tr.add_argument("--val", type=float, default=0.1, help="validation fraction")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--patience", type=int, default=3)
+    tr.add_argument(
+        "--oversample-passing",
+        type=int,
+        default=3,
+        metavar="K",
+        help="train on the passing rows K times and every --lane-every-th other row (default 3; 0: the recordings as they are)",
+    )
+    tr.add_argument("--lane-every", type=int, default=4, metavar="N", help="keep every N-th row that is not passing (default 4)")
+    tr.add_argument("--balance", type=float, default=None, metavar="KEEP", help="keep only this fraction of near-zero-steering rows")
+    tr.add_argument(
+        "--flip",
+        action="store_true",
+        help="mirror images as drivelab train does (off by default: a mirrored right lane looks like the other lane, "
+        "and the pilot then stays there after a pass)",
+    )
+    tr.add_argument("--workers", type=int, default=None, help="data loader processes")
+    tr.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    tr.add_argument("--resume", action="store_true", help="continue an interrupted PilotNet run")
+    tr.set_defaults(handler=cmd_train_pilot)
+
+
+def _scenarios(text: str) -> list[str]:
+    from drivelab.sim.scenario import NAMED_SCENARIOS, scenario_info
+
+    names = list(NAMED_SCENARIOS) if text == "all" else [n.strip() for n in text.split(",") if n.strip()]
+    for n in names:
+        scenario_info(n)  # an unknown name lists the valid ones
+    return names
+
+
+def _sim_config(no_scenery: bool):  # noqa: ANN202 - imports stay lazy
+    from drivelab.sim.simulator import SimConfig
+    from drivelab.sim.world import WorldConfig
+
+    return SimConfig(world=WorldConfig(scenery=not no_scenery))
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from drivelab.agv.record import record_scenarios
+
+    res = record_scenarios(
+        args.out,
+        args.tracks,
+        _scenarios(args.scenarios),
+        args.seeds,
+        args.fps,
+        args.noise,
+        args.speed,
+        sim_config=_sim_config(args.no_scenery),
+    )
+    print(f"recorded {res['drives']} drives, {res['rows']} rows into {args.out} in {res['wall_s']:.0f} s")
+    return 0
+
+
+def cmd_train_perception(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from drivelab.agv import perception as P
+    from drivelab.agv.record import check_training_split
+    from drivelab.errors import ConfigError
+    from drivelab.sim.scenario import NAMED_SCENARIOS
+
+    seeds = list(args.seeds) + list(args.plain_seeds or [])
+    check_training_split(args.tracks, seeds, "train-perception")
+    check_training_split(args.val_tracks, args.val_seeds, "train-perception validation")
+    if set(args.val_tracks) & set(args.tracks):
+        raise ConfigError(f"--val-tracks {sorted(set(args.val_tracks) & set(args.tracks))} are also training tracks; choose others")
+    if args.out.exists() and any(args.out.iterdir()):
+        raise FileExistsError(f"{args.out} exists and is not empty; choose another --out")
+    cfg = _sim_config(args.no_scenery)
+    names = list(NAMED_SCENARIOS)
+    x, y = P.collect(args.tracks, names, args.seeds, cfg, every=args.every)
+    if args.plain_seeds:
+        x2, y2 = P.collect(args.tracks, [n for n in names if n != "shoulder"], args.plain_seeds, cfg, every=args.every, avoid=False)
+        x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
+    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds)
+    card = P.PerceptionCard(
+        train_tracks=tuple(args.tracks),
+        train_scenarios=tuple(names),
+        train_seeds=tuple(seeds),
+        samples=len(x),
+        epochs=args.epochs,
+        seconds=m["seconds"],
+        val_accuracy=m["val_accuracy"],
+        val_distance_mae_m=m["val_distance_mae_m"],
+    )
+    threshold, info = P.calibrate(net, args.val_tracks, names, args.val_seeds, cfg, max_false_per_km=args.max_false_per_km)
+    P.save(net, P.with_calibration(card, threshold, info), args.out)
+    print(
+        f"trained on {len(x)} frames ({m['seconds']:.0f} s): validation accuracy {m['val_accuracy']:.3f}, distance MAE "
+        f"{m['val_distance_mae_m']:.2f} m; threshold {threshold} chosen on tracks {_span(args.val_tracks)}; wrote {args.out}"
+    )
+    return 0
+
+
+def _span(xs: list[int]) -> str:
+    return f"{xs[0]}-{xs[-1]}" if len(xs) > 1 else str(xs[0])
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from drivelab.agv import perception as P
+    from drivelab.errors import ConfigError
+    from drivelab.sim.scenario import NAMED_SCENARIOS
+
+    net, card = P.load(args.model)
+    used = set(args.val_tracks) & set(card.train_tracks)
+    if used:
+        raise ConfigError(f"{args.model}: --val-tracks {sorted(used)} were used to train it; choose other training tracks")
+    threshold, info = P.calibrate(
+        net, args.val_tracks, list(NAMED_SCENARIOS), args.val_seeds, _sim_config(args.no_scenery), max_false_per_km=args.max_false_per_km
+    )
+    P.save(net, P.with_calibration(card, threshold, info), args.model)
+    for r in info["table"]:
+        print(
+            f"threshold {r['threshold']:.2f}: missed {r['missed']}, lead min {r['lead_time_min_s'] or float('nan'):.2f} s, "
+            f"{r['false_warnings_per_km']:.2f} false warnings/km"
+        )
+    print(f"chose {threshold} (was {card.threshold}); wrote {args.model}/model.json")
+    return 0
+
+
+def cmd_train_pilot(args: argparse.Namespace) -> int:
+    import shutil
+
+    from drivelab.agv import perception as P
+    from drivelab.agv.pilot import PERCEPTION_DIR, STEERING_DIR, write_pilot_card
+    from drivelab.cloning.train import TrainConfig, train
+    from drivelab.data.augment import AugmentConfig
+
+    P.load(args.perception)  # a broken perception model fails before hours of training
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = TrainConfig(
+        epochs=args.epochs,
+        batch=args.batch,
+        lr=args.lr,
+        val=args.val,
+        seed=args.seed,
+        patience=args.patience,
+        balance=args.balance,
+        workers=args.workers,
+        threads=args.threads,
+        augment=AugmentConfig() if args.flip else AugmentConfig(flip_prob=0.0),
+    )
+    data = list(args.data)
+    if args.oversample_passing < 0:
+        raise ValueError(f"--oversample-passing must be >= 0, got {args.oversample_passing}")
+    if args.oversample_passing:
+        from drivelab.agv.record import split_passing
+
+        data = []
+        for i, rec in enumerate(args.data):
+            passing, rest, n_pass, n_rest = split_passing(rec, out / "data" / str(i), lane_every=args.lane_every)
+            print(f"{rec}: {n_pass} passing rows (x{args.oversample_passing}), {n_rest} others (every {args.lane_every}th)")
+            data += ([rest] if n_rest else []) + ([passing] * args.oversample_passing if n_pass else [])
+    res = train(data, out / STEERING_DIR, cfg, resume=args.resume)
+    dst = out / PERCEPTION_DIR
+    tmp = out / f".{PERCEPTION_DIR}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(args.perception, tmp)
+    shutil.rmtree(dst, ignore_errors=True)
+    tmp.rename(dst)
+    write_pilot_card(
+        out,
+        extra={
+            "data": [str(p) for p in args.data],
+            "oversample_passing": args.oversample_passing,
+            "lane_every": args.lane_every,
+            "flip": args.flip,
+            "perception_source": str(args.perception),
+        },
+    )
+    print(
+        f"trained the steering {res.epochs_done} epochs (best {res.best_epoch}, val mse {min(res.val_mse):.5f}); "
+        f"wrote {out}/agv_pilot.json, {STEERING_DIR}/, {PERCEPTION_DIR}/ — grade it with drivelab evaluate {out} --scenario all"
+    )
+    return 0

@@ -1,0 +1,193 @@
+"""The camera-only avoiding pilot: its speed policy, that it never reads ground truth, its folder, and a tiny training run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from drivelab.agv.pilot import (
+    PILOT_CARD,
+    CameraAvoidingPilot,
+    PilotCard,
+    SpeedPolicy,
+    SpeedPolicyConfig,
+    write_pilot_card,
+)
+from drivelab.driving.agv import ObstacleEstimate
+from drivelab.errors import ConfigError, FileFormatError, MissingFileError
+from drivelab.types import Controls, Observation
+
+
+def test_the_cap_stops_the_car_before_an_obstacle_that_stays_in_the_path() -> None:
+    pol = SpeedPolicy(SpeedPolicyConfig(gap_m=3.0), set_mps=4.0)
+    pol.track(ObstacleEstimate(True, 30.0), 4.0, 0.0)
+    assert pol.controls(4.0, stop=False)[1] == 0.0  # far away: no braking
+    pol.track(ObstacleEstimate(True, 5.0), 4.0, 0.1)  # a jump closer is believed at once
+    throttle, brake = pol.controls(4.0, stop=False)
+    assert throttle == 0.0 and brake > 0.5 and pol.cap_mps < 2.5
+    pol.track(ObstacleEstimate(True, 3.0), 0.5, 0.2)
+    assert pol.controls(0.5, stop=False) == (0.0, 1.0)  # at the gap: hold the brake
+
+
+def test_a_dropped_estimate_is_dead_reckoned_for_hold_s_then_released_and_distances_grow_no_faster_than_a_lead_drives() -> None:
+    cfg = SpeedPolicyConfig(hold_s=0.5, max_opening_mps=3.0)
+    pol = SpeedPolicy(cfg, set_mps=4.0)
+    pol.track(ObstacleEstimate(True, 6.0), 2.0, 0.0)
+    assert pol.track(ObstacleEstimate(False), 2.0, 0.25) == pytest.approx(6.0 - 0.5)  # kept, 2 m/s × 0.25 s closer
+    assert math.isinf(pol.track(ObstacleEstimate(False), 2.0, 0.8))  # > hold_s without a sighting: released
+    pol.reset()
+    pol.track(ObstacleEstimate(True, 6.0), 2.0, 0.0)
+    assert pol.track(ObstacleEstimate(True, 20.0), 2.0, 0.1) == pytest.approx(6.0 + 0.1 * 3.0)  # a far outlier is not believed
+
+
+class _FakeSteering:
+    def __init__(self) -> None:
+        self.seen: list[Observation] = []
+
+    def reset(self) -> None:
+        pass
+
+    def check_rig(self, rig: object) -> None:
+        pass
+
+    def act(self, observation: Observation) -> Controls:
+        self.seen.append(observation)
+        return Controls(throttle=0.3, steering=0.25, brake=0.0)
+
+
+class _FakePerception:
+    cameras = ("center",)
+
+    def __init__(self, distance_m: float) -> None:
+        self.distance_m, self.seen = distance_m, []
+
+    def reset(self) -> None:
+        pass
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate:
+        self.seen.append(observation)
+        return ObstacleEstimate(math.isfinite(self.distance_m), self.distance_m)
+
+
+class _Forbidden:
+    def __getattr__(self, name: str) -> object:
+        raise AssertionError(f"the camera pilot read ground truth ({name})")
+
+
+def _obs(speed: float, t: float) -> Observation:
+    return Observation(
+        frames={"center": np.zeros((160, 320, 3), np.uint8), "left": np.zeros((160, 320, 3), np.uint8)},
+        speed_mps=speed,
+        time_s=t,
+        ground_truth=_Forbidden(),  # type: ignore[arg-type]
+        track=_Forbidden(),  # type: ignore[arg-type]
+        scenario=_Forbidden(),  # type: ignore[arg-type]
+    )
+
+
+def test_the_pilot_hands_its_parts_only_the_center_frame_speed_and_time_and_brakes_for_a_near_obstacle() -> None:
+    steer, near = _FakeSteering(), _FakePerception(3.2)
+    pilot = CameraAvoidingPilot(steer, near, speed_mph=9.0)  # type: ignore[arg-type]
+    pilot.reset()
+    c = pilot.act(_obs(4.0, 0.0))
+    assert c.steering == 0.25 and c.brake > 0.5 and c.throttle == 0.0
+    for seen in (*steer.seen, *near.seen):
+        assert set(seen.frames) == {"center"} and seen.ground_truth is None and seen.track is None and seen.scenario is None
+    clear = CameraAvoidingPilot(_FakeSteering(), _FakePerception(math.inf), speed_mph=9.0)  # type: ignore[arg-type]
+    clear.reset()
+    c = clear.act(_obs(2.0, 0.0))
+    assert c.brake == 0.0 and c.throttle > 0.0  # nothing in the path: the set speed
+
+
+def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None:  # noqa: ANN001
+    with pytest.raises(MissingFileError, match=PILOT_CARD):
+        PilotCard.read(tmp_path / PILOT_CARD)
+    write_pilot_card(tmp_path)
+    card = PilotCard.read(tmp_path / PILOT_CARD)
+    assert card.steering == "steering" and card.speed == SpeedPolicyConfig()
+    with pytest.raises(MissingFileError, match="steering"):
+        CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
+    raw = json.loads((tmp_path / PILOT_CARD).read_text())
+    for bad, match in (
+        ({**raw, "format": "x"}, "'format'"),
+        ({**raw, "steering": "../elsewhere"}, "'steering'"),
+        ({**raw, "speed": {"gap_mm": 3}}, "gap_mm"),
+        ({**raw, "speed": {"gap_m": -1}}, "gap_m"),
+    ):
+        (tmp_path / PILOT_CARD).write_text(json.dumps(bad))
+        with pytest.raises(FileFormatError, match=match):
+            PilotCard.read(tmp_path / PILOT_CARD)
+
+
+def test_held_out_tracks_and_seeds_are_refused_for_training_data(tmp_path) -> None:  # noqa: ANN001
+    from drivelab.agv.record import record_scenarios
+
+    with pytest.raises(ConfigError, match="held out"):
+        record_scenarios(tmp_path / "r", [10020], ["lane_box"], [0], progress=False)
+    with pytest.raises(ConfigError, match="held out"):
+        record_scenarios(tmp_path / "r", [0], ["lane_box"], [20000], progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp_path) -> None:  # noqa: ANN001
+    from drivelab.agv import perception as P
+    from drivelab.agv.record import record_scenarios
+    from drivelab.cli import main
+    from drivelab.driving.loop import drive
+    from drivelab.driving.pilots import pilot_spec
+    from drivelab.sim.scenario import ScenarioConfig
+    from drivelab.sim.simulator import SimConfig, Simulator
+    from drivelab.sim.world import WorldConfig
+
+    cfg = SimConfig(world=WorldConfig(scenery=False))
+    res = record_scenarios(tmp_path / "rec", [2], ["lane_box"], [0], fps=5.0, sim_config=cfg, progress=False, max_seconds=8.0)
+    assert res["rows"] >= 35 and (tmp_path / "rec" / "obstacles.csv").exists()
+    x = np.zeros((8, 3, 80, 160), np.uint8)
+    y = np.array([[i % 2, 0.5] for i in range(8)], np.float32)
+    net, _ = P.train(x, y, epochs=1, progress=False)
+    P.save(net, P.PerceptionCard(threshold=0.9), tmp_path / "perc")
+    out = tmp_path / "pilot"
+    rc = main(["agv", "train-pilot", str(tmp_path / "rec"), "--perception", str(tmp_path / "perc"), "--out", str(out),
+               "--epochs", "1", "--workers", "0", "--lane-every", "2"])  # fmt: skip
+    assert rc == 0 and (out / PILOT_CARD).exists() and (out / "steering" / "model.safetensors").exists()
+    assert json.loads((out / "perception" / "model.json").read_text())["threshold"] == 0.9
+    spec = pilot_spec(out)
+    assert spec.kind == "agv-camera"
+    pilot = spec.build()
+    sim = Simulator(2, cfg)
+    r = drive(sim, pilot, laps=None, max_seconds=1.0, scenario=ScenarioConfig("lane_box", 0), progress=False)
+    assert r.steps > 0
+
+
+def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN001
+    from drivelab.cli import main
+
+    rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--tracks", "0-3", "--val-tracks", "3-4"])
+    assert rc == 2 and "also training tracks" in capsys.readouterr().err
+    rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--tracks", "10020"])
+    assert rc == 2 and "held out" in capsys.readouterr().err
+    rc = main(["agv", "train-pilot", str(tmp_path), "--perception", str(tmp_path / "nope"), "--out", str(tmp_path / "p")])
+    assert rc == 2 and "nope" in capsys.readouterr().err
+    rc = main(["agv", "record", "--out", str(tmp_path / "r"), "--scenarios", "lane_bx"])
+    assert rc == 2 and "lane_box" in capsys.readouterr().err
+
+
+def test_the_threshold_is_chosen_on_validation_drives_and_refuses_held_out_ones() -> None:
+    import torch
+
+    from drivelab.agv import perception as P
+    from drivelab.sim.simulator import SimConfig
+    from drivelab.sim.world import WorldConfig
+
+    torch.manual_seed(0)
+    net = P.ObstacleNet().eval()  # untrained: about 0.5 everywhere, so a low threshold warns all the time
+    cfg = SimConfig(world=WorldConfig(scenery=False))
+    th, info = P.calibrate(net, [3], ["shoulder"], [0], cfg, thresholds=(0.01, 0.999), progress=False, max_seconds=6.0)
+    rows = {r["threshold"]: r for r in info["table"]}
+    assert rows[0.01]["false_warnings"] >= 1 and rows[0.999]["false_warnings"] == 0
+    assert th == 0.999 and info["tracks"] == [3] and info["chosen"] == 0.999
+    with pytest.raises(ConfigError, match="held out"):
+        P.calibrate(net, [10020], ["shoulder"], [0], cfg, progress=False)

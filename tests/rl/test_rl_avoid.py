@@ -1,0 +1,45 @@
+"""dqn-avoid: a DQN agent that sees the obstacles ahead, trained on obstacle scenarios, graded by the AGV evaluator."""
+
+import numpy as np
+
+from drivelab.driving.agv import run_scenario
+from drivelab.rl.pilot import RLPilot
+from drivelab.rl.train import TrainOptions, train
+from drivelab.sim.scenario import ScenarioConfig
+from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.sim.world import WorldConfig
+
+NO_SCENERY = WorldConfig(scenery=False)
+
+
+def test_a_short_dqn_avoid_run_sees_obstacles_in_training_and_in_the_scenario_evaluator(tmp_path):
+    out = tmp_path / "avoid"
+    state = train(
+        TrainOptions(
+            agent="dqn-avoid",
+            out=out,
+            steps=600,
+            n_envs=1,
+            progress=False,
+            eval_every=0,
+            env_overrides=(("world", NO_SCENERY), ("track_pool", 1)),
+        )
+    )
+    assert state["num_timesteps"] == 600
+    pilot = RLPilot(out)
+    assert pilot.observation_type.space()["obstacles"].shape == (20,)
+    sim = Simulator(10000, SimConfig(world=NO_SCENERY))
+    seen = []
+    act = pilot.act
+
+    def watch(observation):
+        seen.append(observation.scenario)
+        return act(observation)
+
+    pilot.act = watch
+    run, result = run_scenario(sim, pilot, "lane_box", 10000, speed_mps=4.47, max_seconds=4.0)
+    assert run.scenario == "lane_box" and result.steps == 120
+    sc = ScenarioConfig("lane_box", 10000).build(sim.track)
+    assert seen and all(s == sc for s in seen)  # the pilot was handed the scenario its obstacle features come from
+    obs = pilot.observation_type.observe({}, sim.reset(s_m=sc.obstacles[0].s_m - 20.0, scenario=sc), sim.track, sim.scenario)
+    assert obs["obstacles"][0] == 1.0 and np.isclose(obs["obstacles"][1], 20.0, atol=3.0)
