@@ -145,11 +145,16 @@ AGENTS: dict[str, AgentSpec] = {
         AgentSpec(
             "dqn-cnn",
             "dqn",
-            "DQN-CNN: the paper's 3-conv network on the 84×84 center image + (v, d, φ)",
+            "DQN-CNN: the paper's 3-conv network on the 64×64 center image + (v, d, φ); 9 steering × 2 cruise speeds (5, 10 mph)",
             "image",
             "paper_cnn",
-            DQNConfig(buffer_size=50_000, learning_starts=2_000),
+            # 64×64 instead of 84×84: a gradient step costs 38 ms instead of 53 ms (quiet; 45 vs 110 ms on a busy
+            # core; benchmarks/cnn_step_cost.py), and the road ahead is still ~40 px wide. lr 2.5e-4 and ε over 20 %
+            # of the run: the settings it learned with (16/20 held-out laps at 50k steps, docs/rl.md).
+            DQNConfig(buffer_size=100_000, learning_starts=2_000, learning_rate=2.5e-4, exploration_fraction=0.2),
             200_000,
+            DQN_CRUISE,
+            image_size=(64, 64),
         ),
         AgentSpec(
             "dqn-pre-cnn",

@@ -64,9 +64,10 @@ class VectorExtractor(BaseFeaturesExtractor):
 def paper_cnn_strides(height_px: int, width_px: int) -> tuple[int, int, int]:
     """Strides of the three convolutions (7×7, 5×5, 3×3) for an input size (the paper gives no strides).
 
-    ≤ 320 px on the short side: (4, 2, 1), the first stride of Nature DQN at 84×84 → 20 → 8 → 6,
+    ≤ 320 px on the short side: (4, 2, 1), the first stride of Nature DQN: 84×84 → 20 → 8 → 6,
     avg-pooled to 3×3×64 (a DQN step with batch 32 takes 157 ms on one busy core; (2, 2, 1), 8×8×64,
-    took 593 ms); larger (the paper's 640×480): (4, 4, 2) → 480×640 → 118×159 → 29×39 → 14×19 → 7×9.
+    took 593 ms); dqn-cnn's 64×64 → 15 → 6 → 4 → 2×2×64 (38 ms vs 53 ms at 84×84, benchmarks/cnn_step_cost.py);
+    larger (the paper's 640×480): (4, 4, 2) → 480×640 → 118×159 → 29×39 → 14×19 → 7×9.
     """
     short = min(height_px, width_px)
     if short <= 320:
