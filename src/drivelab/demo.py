@@ -36,7 +36,10 @@ class DemoConfig:
     jobs: int = 2
     seed: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    rl_steps: int = 10_000  #: env steps of dqn-pre-cnn on the cloned trunk (0: no RL stage)
+    #: env steps of dqn-pre-cnn on the cloned trunk (0: no RL stage). Off by default: measured quiet on 2026-12-15,
+    #: the first five stages took 12.3 min and a 10k-step RL stage (83 s of training, then its 20-track
+    #: evaluation) took the demo past 16.5 min, over its 15-minute budget; ``drivelab demo --rl-steps 10000`` runs it.
+    rl_steps: int = 0
     rl_eval_every: int = 5_000  #: env steps between validations that keep the best checkpoint (0: the last drives)
     rl_val_tracks: tuple[int, ...] = (9990,)  #: reserved validation tracks (never trained on, not held out)
     rl_val_seconds: float = 60.0  #: simulated seconds per validation drive
@@ -54,7 +57,7 @@ class DemoConfig:
             eval_max_seconds=60.0,
             video_seconds=20.0,
             seed=seed,
-            rl_steps=3_000,
+            rl_steps=0,  # --quick --rl-steps 3000 adds the stage (~1 min)
             rl_eval_every=1_500,
             rl_val_tracks=(9990,),
             rl_val_seconds=30.0,

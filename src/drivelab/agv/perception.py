@@ -33,9 +33,8 @@ from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
 from drivelab.errors import FileFormatError, MissingFileError
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.expert import ExpertConfig
-from drivelab.sim.scenario import ScenarioConfig
 from drivelab.sim.simulator import SimConfig, Simulator
-from drivelab.types import Observation
+from drivelab.types import MPH_TO_MPS, Observation
 
 ARCHITECTURE = "obstacle-net-v1"
 INPUT_HW = (80, 160)
@@ -95,21 +94,13 @@ def collect(
 
     ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them).
     """
-    from tqdm import tqdm
+    from drivelab.agv.record import scenario_drives
 
     part = _Collect(every)
-    bar = tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc="collecting", disable=not progress)
-    for t in tracks:
-        sim = Simulator(t, sim_config)
-        for name in scenarios:
-            for seed in seeds:
-                sc = ScenarioConfig(name, seed).build(sim.track)
-                route = sc.route_m or sim.track.length_m
-                cls = AvoidingExpertPilot if avoid else ExpertPilot
-                pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
-                drive(sim, pilot, laps=None, max_seconds=route / 4.0 + 5.0, parts=[part], scenario=sc, progress=False)
-                bar.update(1)
-    bar.close()
+    for sim, _name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, sim_config, "collecting", progress):
+        cls = AvoidingExpertPilot if avoid else ExpertPilot
+        pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
+        drive(sim, pilot, laps=None, max_seconds=route / 4.0 + 5.0, parts=[part], scenario=sc, progress=False)
     return np.stack(part.x), np.asarray(part.y, np.float32)
 
 
@@ -353,33 +344,25 @@ def calibrate(
     """
     from tqdm import tqdm
 
-    from drivelab.agv.record import check_training_split
+    from drivelab.agv.record import check_training_split, scenario_drives
     from drivelab.driving.agv import WarningPart
 
     check_training_split(tracks, seeds, "perception calibration")
     est = PerceptionEstimator(net=net, threshold=0.5)
     traces = []
-    bar = tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc="validation drives", disable=not progress)
-    for t in tracks:
-        sim = Simulator(t, sim_config)
-        for name in scenarios:
-            for seed in seeds:
-                sc = ScenarioConfig(name, seed).build(sim.track)
-                route = sc.route_m or sim.track.length_m
-                limit = min(route / (speed_mph * 0.44704) + 5.0, max_seconds or math.inf)
-                trace = _Trace(est)
-                drive(
-                    sim,
-                    AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph)),
-                    laps=None,
-                    max_seconds=limit,
-                    parts=[trace],
-                    scenario=sc,
-                    progress=False,
-                )
-                traces.append((t, name, seed, sc, limit, trace.values))
-                bar.update(1)
-    bar.close()
+    for sim, name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, sim_config, "validation drives", progress):
+        limit = min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds or math.inf)
+        trace = _Trace(est)
+        drive(
+            sim,
+            AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph)),
+            laps=None,
+            max_seconds=limit,
+            parts=[trace],
+            scenario=sc,
+            progress=False,
+        )
+        traces.append((sim.track_seed, name, seed, sc, limit, trace.values))
     rows = []
     sims = {t: Simulator(t, sim_config) for t in tracks}
     for th in tqdm(thresholds, unit="threshold", desc="replaying", disable=not progress):

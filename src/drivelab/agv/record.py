@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,7 +24,7 @@ from drivelab.driving.pilots import AvoidingExpertPilot
 from drivelab.errors import ConfigError, FileFormatError, MissingFileError
 from drivelab.sim.camera import select_cameras
 from drivelab.sim.expert import ExpertConfig
-from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, ScenarioConfig, scenario_info
+from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, Scenario, ScenarioConfig, scenario_info
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.types import MPH_TO_MPS
 
@@ -48,6 +48,23 @@ def check_training_split(tracks: Sequence[int], seeds: Sequence[int], what: str 
         raise ConfigError(f"{what}: give at least one track and one scenario seed")
 
 
+def scenario_drives(
+    tracks: Sequence[int], scenarios: Sequence[str], seeds: Sequence[int], sim_config: SimConfig | None, desc: str, progress: bool
+) -> Iterator[tuple[Simulator, str, int, Scenario, float]]:
+    """Every drive of tracks × scenarios × seeds, with a progress bar: (simulator — one per track —, scenario name,
+    scenario seed, the scenario on that track, its route length in m)."""
+    from tqdm import tqdm
+
+    with tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc=desc, disable=not progress) as bar:
+        for t in tracks:
+            sim = Simulator(t, sim_config)
+            for name in scenarios:
+                for seed in seeds:
+                    sc = ScenarioConfig(name, seed).build(sim.track)
+                    yield sim, name, seed, sc, sc.route_m or sim.track.length_m
+                    bar.update(1)
+
+
 def record_scenarios(
     out_dir: str | os.PathLike[str],
     tracks: Sequence[int],
@@ -62,8 +79,6 @@ def record_scenarios(
     max_seconds: float = 75.0,
 ) -> dict:
     """Drive the avoiding expert over tracks × scenarios × seeds and append every frame to ``out_dir``. Returns a summary."""
-    from tqdm import tqdm
-
     check_training_split(tracks, seeds)
     for name in scenarios:
         scenario_info(name)  # an unknown name lists the valid ones
@@ -74,33 +89,18 @@ def record_scenarios(
     wall = time.perf_counter()
     rec = Recorder(out_dir, cameras=cameras, fps=fps, relative_paths=True)
     drives = 0
-    bar = tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc="recording", disable=not progress)
     try:
-        for t in tracks:
-            sim = Simulator(t, cfg)
-            for name in scenarios:
-                for seed in seeds:
-                    sc = ScenarioConfig(name, seed).build(sim.track)
-                    route = sc.route_m or sim.track.length_m
-                    # the route at the set speed (and a few seconds of standing before a blocked road), at most max_seconds
-                    limit = min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds)
-                    if sc.moving:  # following a slower car takes longer
-                        limit = min(route_time_limit_s(route, speed_mph * MPH_TO_MPS, [o.speed_mps for o in sc.obstacles]), max_seconds)
-                    settings = {
-                        "scenario": name,
-                        "scenario_seed": seed,
-                        "noise_std": noise_std,
-                        "speed_mph": speed_mph,
-                        "pilot": "expert-avoid",
-                    }
-                    part = RecorderPart(rec, settings)
-                    pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=t * 7919 + seed)
-                    drive(sim, pilot, laps=None, max_seconds=limit, parts=[part], scenario=sc, progress=False)
-                    drives += 1
-                    bar.update(1)
-                    bar.set_postfix(rows=rec.rows)
+        for sim, name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, cfg, "recording", progress):
+            # the route at the set speed (and a few seconds of standing before a blocked road), at most max_seconds
+            limit = min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds)
+            if sc.moving:  # following a slower car takes longer
+                limit = min(route_time_limit_s(route, speed_mph * MPH_TO_MPS, [o.speed_mps for o in sc.obstacles]), max_seconds)
+            settings = {"scenario": name, "scenario_seed": seed, "noise_std": noise_std, "speed_mph": speed_mph, "pilot": "expert-avoid"}
+            part = RecorderPart(rec, settings)
+            pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=sim.track_seed * 7919 + seed)
+            drive(sim, pilot, laps=None, max_seconds=limit, parts=[part], scenario=sc, progress=False)
+            drives += 1
     finally:
-        bar.close()
         rec.close()
     return {"rows": rec.rows, "drives": drives, "out": os.fspath(out_dir), "wall_s": time.perf_counter() - wall}
 
