@@ -1,4 +1,8 @@
-"""The learn-to-drive demo: record → analyse → train → evaluate on held-out tracks → film a lap → RL → report.html.
+"""The learn-to-drive demo: record → analyse → train → evaluate on held-out tracks → film a lap → obstacles → RL → report.html.
+
+The obstacle stage (``agv_scenarios``) drives the avoiding expert, the model just cloned and the plain expert
+through obstacle scenarios on the first held-out track (a held-out scenario seed; warning from ground truth)
+and films the avoiding expert's warned pass with the warning and protective fields drawn.
 
 The RL stage (``rl_steps`` > 0) comes last, so every figure of the earlier stages is what it was without
 it: DQN (``dqn-pre-cnn``) learns on the frozen trunk of the network this demo just cloned, keeps its
@@ -11,12 +15,14 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from drivelab.data.augment import AugmentConfig
+from drivelab.errors import ConfigError
 from drivelab.sim.world import WorldConfig
 
 
@@ -36,15 +42,37 @@ class DemoConfig:
     jobs: int = 2
     seed: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    #: env steps of dqn-pre-cnn on the cloned trunk (0: no RL stage). Off by default: measured quiet on 2026-12-15,
-    #: the first five stages took 12.3 min and a 10k-step RL stage (83 s of training, then its 20-track
-    #: evaluation) took the demo past 16.5 min, over its 15-minute budget; ``drivelab demo --rl-steps 10000`` runs it.
+    #: env steps of dqn-pre-cnn on the cloned trunk (0: no RL stage). Off by default: measured on 2026-12-15 with nothing
+    #: else running, the first five stages took 12.3 min and, later that day (the machine slower), 13.6 min; a 10k-step RL
+    #: stage (83 s of training, then its 20-track evaluation) took the demo past 16.5 min, over its 15-minute budget;
+    #: ``drivelab demo --rl-steps 10000`` runs it.
     rl_steps: int = 0
     rl_eval_every: int = 5_000  #: env steps between validations that keep the best checkpoint (0: the last drives)
     rl_val_tracks: tuple[int, ...] = (9990,)  #: reserved validation tracks (never trained on, not held out)
     rl_val_seconds: float = 60.0  #: simulated seconds per validation drive
     rl_buffer: int | None = None  #: replay capacity (None: the agent's)
     rl_env_overrides: tuple[tuple[str, object], ...] = ()  #: LaneFollow-v0 fields for the RL training env (tiny: one track, no scenery)
+    #: the obstacle section (issue 10): these scenarios on the first held-out track, each at ``agv_seed`` (empty: no section)
+    agv_scenarios: tuple[str, ...] = ("lane_box", "road_blocked", "shoulder", "slow_vehicle")
+    agv_seed: int = 20000  #: a held-out scenario seed (as benchmarks/agv.py uses; no test names it)
+    #: filmed with the avoiding expert: the warning, the pass and the return (a scenario whose expected action is "pass")
+    agv_video_scenario: str = "lane_box"
+    agv_max_seconds: float | None = None  #: simulated seconds per scenario run (None: the route's own time limit)
+    agv_video_seconds: float | None = None  #: the obstacle video's length cap (None: about 35 m before the obstacle to 35 m past it)
+
+    def __post_init__(self) -> None:
+        from drivelab.sim.scenario import check_scenario_seeds, scenario_info
+
+        for name in self.agv_scenarios:
+            scenario_info(name)  # an unknown name lists the valid ones
+        if self.agv_scenarios:
+            check_scenario_seeds([self.agv_seed])
+            if scenario_info(self.agv_video_scenario).action != "pass":
+                raise ConfigError(
+                    f"DemoConfig.agv_video_scenario must be a scenario to pass and come back from, got {self.agv_video_scenario!r}"
+                )
+            if self.agv_video_seconds is not None and not self.agv_video_seconds > 0:
+                raise ConfigError(f"DemoConfig.agv_video_seconds must be > 0 (or None), got {self.agv_video_seconds!r}")
 
     @classmethod
     def quick(cls, seed: int = 0) -> DemoConfig:
@@ -61,6 +89,8 @@ class DemoConfig:
             rl_eval_every=1_500,
             rl_val_tracks=(9990,),
             rl_val_seconds=30.0,
+            agv_scenarios=("lane_box",),  # measured 2026-12-15: 27 s with road_blocked too, the quick demo took 189 s
+            agv_video_seconds=12.0,
         )
 
     @classmethod
@@ -81,6 +111,10 @@ class DemoConfig:
             rl_val_seconds=2.0,
             rl_buffer=500,
             rl_env_overrides=(("track_pool", 1), ("world", WorldConfig(scenery=False))),
+            agv_scenarios=("lane_box",),
+            agv_seed=0,  # a training scenario seed: the held-out ones are for the benchmark and the demo only
+            agv_max_seconds=6.0,
+            agv_video_seconds=2.0,
         )
 
 
@@ -108,7 +142,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     times: dict[str, float] = {}
     for sub in ("data", "model", "analysis", "evaluation", "rl"):  # the demo's own folders start fresh
         shutil.rmtree(out / sub, ignore_errors=True)
-    n = 6 if cfg.rl_steps else 5
+    n = 5 + bool(cfg.agv_scenarios) + bool(cfg.rl_steps)
 
     t = time.perf_counter()
     log(f"[1/{n}] recording the expert (steering noise {cfg.noise_std}) on training tracks {list(cfg.train_tracks)}")
@@ -165,16 +199,65 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     )
     times["video"] = time.perf_counter() - t
 
+    agv = _agv_stage(out, cfg, 6, n, times, progress, log) if cfg.agv_scenarios else None
     rl = _rl_stage(out, cfg, n, times, progress, log) if cfg.rl_steps else None
 
     report = out / "report.html"
-    _write_report(report, cfg, rec, stats, figs, res, evals, vres, video.name, times, rl)
+    _write_report(report, cfg, rec, stats, figs, res, evals, vres, video.name, times, rl, agv)
     summary = {"config": asdict(cfg), "times_s": times, "rows": rec["rows"], "evaluation": [e.to_json() for e in evals]}
+    if agv is not None:
+        from drivelab.driving.agv import json_clean
+
+        summary["agv"] = {e.pilot: json_clean(e.overall()) for e in agv["evals"]}
     if rl is not None:
         summary["rl"] = {k: v for k, v in rl.items() if k != "evaluation"} | {"evaluation": rl["evaluation"].to_json()}
     (out / "demo.json").write_text(json.dumps(summary, indent=2, default=str))
     log(f"done in {sum(times.values()):.0f} s: {report}")
     return report
+
+
+AGV_VIDEO = "obstacle_avoided.mp4"
+CLONED_LABEL = "cloned PilotNet (this demo)"
+AGV_VIDEO_MARGIN_M = 35.0  #: the obstacle video starts this far before the first obstacle and ends this far past it
+
+
+def _agv_stage(out: Path, cfg: DemoConfig, k: int, n: int, times: dict, progress: bool, log) -> dict:  # noqa: ANN001
+    """Obstacles on a held-out track: the avoiding expert, the cloned model and the plain expert in every scenario, one filmed pass."""
+    from drivelab.driving import PilotOptions, VideoPart, pilot_spec
+    from drivelab.driving.agv import WarningPart, agv_table, evaluate_scenarios, run_scenario, write_agv_json
+    from drivelab.sim.scenario import ScenarioConfig
+    from drivelab.sim.simulator import Simulator
+    from drivelab.types import MPH_TO_MPS
+
+    t = time.perf_counter()
+    track = cfg.eval_tracks[0]
+    log(f"[{k}/{n}] obstacles on held-out track {track}: {', '.join(cfg.agv_scenarios)} (scenario seed {cfg.agv_seed})")
+    options = PilotOptions(speed_mph=cfg.drive_speed_mph)
+    specs = [pilot_spec("expert-avoid", options), pilot_spec(out / "model", options), pilot_spec("expert", options)]
+    evals = evaluate_scenarios(specs, [track], cfg.agv_scenarios, [cfg.agv_seed], progress=progress, max_seconds=cfg.agv_max_seconds)
+    cloned = evals[1]
+    cloned.pilot = CLONED_LABEL
+    for r in cloned.runs:
+        r.pilot = CLONED_LABEL
+    write_agv_json(evals, out / "evaluation" / "agv_evaluation.json")
+    log(agv_table(evals))
+
+    # film the avoiding expert from shortly before the first obstacle until it is back in its lane; the drive goes on over
+    # the whole route (unfilmed, fast), so the figures quoted beside the video are the complete run's
+    sim = Simulator(track)
+    speed = cfg.drive_speed_mph * MPH_TO_MPS
+    first_m = min(o.s_m for o in ScenarioConfig(cfg.agv_video_scenario, cfg.agv_seed).build(sim.track).obstacles)
+    from_s = max(0.0, (first_m - AGV_VIDEO_MARGIN_M) / speed)  # constant speed from the start: about 35 m before it
+    until_s = (first_m + AGV_VIDEO_MARGIN_M) / speed
+    if cfg.agv_video_seconds is not None:
+        until_s = min(until_s, from_s + cfg.agv_video_seconds)
+    warning = WarningPart()
+    video = VideoPart(out / AGV_VIDEO, warning=warning, from_s=from_s, until_s=until_s)
+    limit = None if cfg.agv_max_seconds is None else max(cfg.agv_max_seconds, until_s)  # a cut route is still filmed
+    run, _ = run_scenario(sim, specs[0].build(), cfg.agv_video_scenario, cfg.agv_seed, speed, parts=[warning, video], max_seconds=limit)
+    times["agv"] = time.perf_counter() - t
+    log(f"      {video.writer.frames} video frames; {len(cfg.agv_scenarios) * len(specs)} scenario runs")
+    return {"evals": evals, "track": track, "video": AGV_VIDEO, "video_run": run, "video_from_s": from_s}
 
 
 RL_AGENT = "dqn-pre-cnn"
@@ -287,8 +370,84 @@ drive at {cfg.drive_speed_mph} mph; the RL agent picks 5 or 10 mph itself).</p>
 {_img(curve, "RL learning curve") if curve.exists() else ""}"""
 
 
+def _agv_section(cfg: DemoConfig, agv: dict | None) -> str:
+    """The obstacle scenarios: one row per scenario and pilot, and the filmed pass."""
+    if agv is None:
+        return ""
+    from drivelab.driving.agv import ScenarioEvaluation
+    from drivelab.driving.agv import format_or_dash as num
+    from drivelab.sim.scenario import scenario_info
+
+    head = [
+        "scenario",
+        "expected",
+        "pilot",
+        "route completion %",
+        "driving score",
+        "collisions",
+        "stops correct / unnecessary",
+        "min clearance m",
+        "back in lane s (max)",
+        "warning lead s (min)",
+        "missed",
+    ]
+    body = []
+    for name in [*cfg.agv_scenarios, "all"] if len(cfg.agv_scenarios) > 1 else cfg.agv_scenarios:
+        action = scenario_info(name).action if name != "all" else ""
+        for ev in agv["evals"]:
+            o = ScenarioEvaluation(ev.pilot, [r for r in ev.runs if name in ("all", r.scenario)]).overall()
+            cells = [
+                f"<b>{name}</b>" if name == "all" else name,
+                action,
+                html.escape(ev.pilot),
+                f"{o['route_completion_pct']:.1f}",
+                f"<b>{o['driving_score']:.1f}</b>",
+                str(o["collisions"]),
+                f"{o['correct_stops']} / {o['unnecessary_stops']}",
+                num(o["min_clearance_m"]),
+                "hit" if o["collisions"] else num(o["return_time_max_s"], ".1f"),
+                num(o["lead_time_min_s"]),
+                str(o["missed"]),
+            ]
+            body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    run = agv["video_run"]
+    lead = f"was warned {min(run.lead_times_s):.2f} s before it would have reached the obstacle" if run.lead_times_s else ""
+    facts = [lead or "was not warned"]
+    if math.isfinite(run.min_clearance_m):
+        facts.append(f"passed with {run.min_clearance_m:.2f} m of clearance")
+    if run.returns and math.isfinite(run.returns[0].time_s):
+        facts.append(f"was back within 0.3 m of its lane center {run.returns[0].time_s:.1f} s after passing")
+    facts.append(f"hit {sum(run.collisions.values())} obstacles on its whole route")
+    return f"""<h2>Obstacles on the route: warn, avoid, come back</h2>
+<p>Held-out track {agv["track"]}, scenario seed {cfg.agv_seed} (held out). <b>expert-avoid</b> plans around what the simulator
+knows (a smooth offset into the free lane with at least 0.5 m of clearance, a stop before a blocked road, a safe gap behind a
+slower car); the <b>cloned PilotNet</b> above never saw an obstacle in its training data and only keeps its lane; the plain
+<b>expert</b> follows the lane whatever stands on it. The two-stage warning (time to collision below 2.4 s or the warning field,
+then the protective field: the stopping distance plus a margin) runs on the simulator's ground truth here; the camera warning
+and the camera-only avoiding pilot are <code>drivelab agv</code>'s (docs/agv.md). The driving score is CARLA's: route completion
+× 0.65 per box or cone hit × 0.60 per car hit; a negative clearance is an overlap; "back in lane" is the time until the car was
+within 0.3 m of its lane center after a pass ("hit": the run collided instead).</p>
+<table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(body)}</table>
+<h3>A warned and avoided obstacle</h3>
+<video src="{agv["video"]}" controls muted loop width="960"></video>
+<p><b>expert-avoid</b> in <code>{html.escape(cfg.agv_video_scenario)}</code> (filmed from {agv["video_from_s"]:.0f} s of the route):
+the top-down view shows the warning field (amber) and the protective field (red), filled while active, and the warning state.
+It {", ".join(facts[:-1])} and {facts[-1]}.</p>"""
+
+
 def _write_report(  # noqa: ANN001
-    path: Path, cfg: DemoConfig, rec: dict, stats, figs: list[Path], res, evals, vres, video: str, times: dict, rl: dict | None = None
+    path: Path,
+    cfg: DemoConfig,
+    rec: dict,
+    stats,
+    figs: list[Path],
+    res,
+    evals,
+    vres,
+    video: str,
+    times: dict,
+    rl: dict | None = None,
+    agv: dict | None = None,
 ) -> None:
     model, expert = evals[0], evals[1] if len(evals) > 1 else None
     o = model.overall()
@@ -356,6 +515,7 @@ costs 6 s; autonomy = (1 − interventions · 6 s / elapsed s) · 100.</p>
 {res.samples_per_s:.0f} samples/s.</p>{_img(res.model_dir / "loss.png", "loss curve")}
 <h2>Trajectories on the held-out tracks</h2><p>Path coloured by distance to the lane center; red crosses mark interventions; the
 expert's path in green.</p><div class="grid">{"".join(_img(p, p.stem) for p in trajectories)}</div>
+{_agv_section(cfg, agv)}
 {_rl_section(path, cfg, evals, rl)}
 <h2>Run</h2><pre>{html.escape(json.dumps({k: round(v, 1) for k, v in times.items()}))} seconds per stage</pre>
 </body></html>"""

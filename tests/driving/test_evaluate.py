@@ -1,5 +1,11 @@
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from datetime import datetime
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -62,32 +68,42 @@ def test_a_model_trained_on_a_straight_road_fails_on_a_curvy_track(tmp_path):
     assert ev.results[0].interventions > 0 and ev.results[0].autonomy_pct < 99.0
 
 
-def test_demo_smoke_writes_a_valid_report(tmp_path):
+@pytest.fixture(scope="module")
+def tiny_demo(tmp_path_factory):
+    """One tiny demo (every stage) shared by the tests that read it."""
     from drivelab.demo import DemoConfig, run_demo
 
-    report = run_demo(tmp_path / "demo", DemoConfig.tiny(), progress=False, log=lambda m: None)
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    return run_demo(out, DemoConfig.tiny(), progress=False, log=lambda m: None)
+
+
+def test_demo_smoke_writes_a_valid_report(tiny_demo):
+    report, demo = tiny_demo, tiny_demo.parent
     text = report.read_text()
-    assert '<video src="autonomous_lap.mp4"' in text
+    assert '<video src="autonomous_lap.mp4"' in text and '<video src="obstacle_avoided.mp4"' in text
     assert text.count("data:image/png;base64,") == 6  # histogram, time series, samples, loss, one trajectory, the RL curve
     assert "Reinforcement learning: DQN on the cloned network" in text and "dqn-pre-cnn (RL, best checkpoint)" in text
-    cap = cv2.VideoCapture(str(tmp_path / "demo" / "autonomous_lap.mp4"))
-    ok, frame = cap.read()
-    assert ok and frame.shape[:2] == (400, 960)
+    assert "Obstacles on the route" in text and "cloned PilotNet (this demo)" in text
+    assert "It was not warned and hit 0 obstacles on its whole route." in text  # 6 s of a route: it never reaches the box
+    for name in ("autonomous_lap.mp4", "obstacle_avoided.mp4"):
+        cap = cv2.VideoCapture(str(demo / name))
+        ok, frame = cap.read()
+        assert ok and frame.shape[:2] == (400, 960), name
     for f in ("model/model.onnx", "model/loss.png", "analysis/steering_histogram.png", "evaluation/trajectory_track10000.png"):
-        assert (tmp_path / "demo" / f).stat().st_size > 0, f
-    ev = json.loads((tmp_path / "demo" / "evaluation" / "evaluation.json").read_text())
+        assert (demo / f).stat().st_size > 0, f
+    ev = json.loads((demo / "evaluation" / "evaluation.json").read_text())
     assert [p["pilot"] for p in ev["pilots"]][1] == "expert"
-    summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    summary = json.loads((demo / "demo.json").read_text())
     assert summary["rl"]["env_steps"] == 200 and summary["rl"]["best"]["env_steps"] in (100, 200)
-    rl = json.loads((tmp_path / "demo" / "evaluation" / "rl_evaluation.json").read_text())["pilots"][0]
+    rl = json.loads((demo / "evaluation" / "rl_evaluation.json").read_text())["pilots"][0]
     assert rl["pilot"] == "dqn-pre-cnn (RL)" and rl["overall"]["tracks"] == 1
+    assert set(summary["agv"]) == {"expert-avoid", "cloned PilotNet (this demo)", "expert"}
+    agv = json.loads((demo / "evaluation" / "agv_evaluation.json").read_text())["pilots"]
+    assert [len(p["runs"]) for p in agv] == [1, 1, 1] and agv[0]["runs"][0]["scenario"] == "lane_box"
 
 
-def test_drive_and_evaluate_commands_with_a_model(tmp_path, capsys):
-    from drivelab.demo import DemoConfig, run_demo
-
-    run_demo(tmp_path / "d", DemoConfig.tiny(), progress=False, log=lambda m: None)
-    model = tmp_path / "d" / "model"
+def test_drive_and_evaluate_commands_with_a_model(tiny_demo, tmp_path, capsys):
+    model = tiny_demo.parent / "model"
     assert main(["drive", str(model), "--track", "10001", "--max-seconds", "3", "--video", str(tmp_path / "v.mp4")]) == 0
     assert "track 10001" in capsys.readouterr().out
     assert (
@@ -113,3 +129,79 @@ def test_drive_and_evaluate_commands_with_a_model(tmp_path, capsys):
     assert data["pilots"][0]["per_track"][0]["track"] == 10002
     assert (tmp_path / "p" / "trajectory_track10002.png").exists()
     assert np.isfinite(data["pilots"][0]["overall"]["lateral_rmse_m"])
+
+
+def test_a_failed_parallel_drive_terminates_the_other_workers():
+    """The first result fails at once while the other worker drives 400 laps: that drive is terminated, not waited for."""
+    import multiprocessing as mp
+
+    from drivelab.driving import pilot_spec
+
+    before = {p.pid for p in mp.active_children()}  # other tests' pools (e.g. SB3's vectorised envs) may still be up
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="track seed"):
+        evaluate([pilot_spec("expert")], [-1, 10000], laps=400, jobs=2, progress=False)
+    assert time.perf_counter() - t0 < 60.0  # 400 laps take minutes
+    assert not [p for p in mp.active_children() if p.pid not in before and p.is_alive()]
+
+
+def _process_states() -> dict[int, tuple[int, str]]:
+    """pid -> (parent pid, state letter) of every process, from /proc."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # it ended meanwhile
+            continue
+        out[int(stat.parent.name)] = (int(fields[1]), fields[0])
+    return out
+
+
+def _descendants(pid: int) -> set[int]:
+    procs, out, todo = _process_states(), set(), [pid]
+    while todo:
+        pid = todo.pop()
+        kids = [c for c, (parent, _) in procs.items() if parent == pid]
+        out.update(kids)
+        todo += kids
+    return out
+
+
+def _running(pids: set[int]) -> list[int]:
+    procs = _process_states()
+    return [p for p in pids if p in procs and procs[p][1] != "Z"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sigterm_stops_a_parallel_evaluation_and_its_workers():
+    cmd = [sys.executable, "-m", "drivelab", "evaluate", "expert", "--tracks", "10000-10003", "--laps", "400", "--jobs", "2", "--no-expert"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: set[int] = set()
+    try:
+        deadline = time.monotonic() + 90
+        while len(_descendants(proc.pid)) < 4 and time.monotonic() < deadline:  # resource tracker, forkserver, two workers
+            time.sleep(0.2)
+        time.sleep(1.0)  # they are driving
+        workers = _descendants(proc.pid)
+        assert len(workers) >= 4, "the evaluation did not start its workers"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 143
+        deadline = time.monotonic() + 15
+        while _running(workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _running(workers), "workers still running after SIGTERM"
+    finally:  # on a failure, leave no process driving 400 laps on the machine
+        for pid in _running(workers | _descendants(proc.pid)):
+            os.kill(pid, signal.SIGKILL)
+        proc.kill()
+
+
+def test_table_names_say_which_run_a_checkpoint_belongs_to(tmp_path, monkeypatch):
+    from drivelab.driving.evaluate import unique_names
+    from drivelab.driving.pilots import PilotSpec
+
+    specs = [PilotSpec("rl", "runs/cnn/checkpoint"), PilotSpec("rl", "runs/cnn/best"), PilotSpec("model", "out/model"), PilotSpec("expert")]
+    assert unique_names(specs) == ["cnn/checkpoint", "cnn/best", "model", "expert"]
+    assert unique_names([PilotSpec("rl", "a/run/best"), PilotSpec("rl", "b/run/best")]) == ["a/run/best", "b/run/best"]
+    monkeypatch.chdir(tmp_path)
+    assert PilotSpec("rl", "checkpoint").label == f"{tmp_path.name}/checkpoint"

@@ -88,7 +88,7 @@ def test_curve_is_visible_as_asymmetric_road():
 def test_upright_object_stands_on_its_ground_point():
     from drivelab.sim.world import WorldObjects
 
-    sim = Simulator(0, SimConfig(world=WorldConfig(scenery=False)), track=Track.circle(3000.0))
+    sim = Simulator(0, SimConfig(world=WorldConfig(scenery=False)), track=Track.circle(300.0))
     x, y, yaw = sim.track.lane_pose(0.0)
     ahead = np.array([x + 20 * math.cos(yaw), y + 20 * math.sin(yaw)])
     w = sim.world

@@ -6,7 +6,9 @@ Handlers import what they need when they run, so ``drivelab --help`` starts in a
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from drivelab.cli import agv, bridge, cloning, data, demo, driving, rl, sim
@@ -30,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = _exit_on_sigterm()
     try:
         return int(args.handler(args) or 0)
     except ModuleNotFoundError as e:  # an optional stage whose extra is not installed
@@ -43,3 +46,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"drivelab {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not _NOT_INSTALLED:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+_NOT_INSTALLED = object()
+
+
+def _exit_on_sigterm() -> object:
+    """``kill`` raises SystemExit(143) in the main thread, so that ``finally`` blocks run (worker pools are
+    terminated, partial files closed) instead of the process vanishing; returns the handler it replaced
+    (None: one not installed from Python), or ``_NOT_INSTALLED`` off the main thread, where signals cannot be handled."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is not threading.main_thread():
+        return _NOT_INSTALLED
+    return signal.signal(signal.SIGTERM, handler)

@@ -10,8 +10,9 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="record expert data, train PilotNet, evaluate it on held-out tracks, film a lap (and with --rl-steps: DQN), write report.html",
-        description="record expert data, train PilotNet, evaluate it on held-out tracks, film a lap; with --rl-steps N also train "
+        help="record expert data, train PilotNet, evaluate and film it, drive obstacle scenarios (with --rl-steps: DQN), write report.html",
+        description="record expert data, train PilotNet, evaluate it on held-out tracks, film a lap, drive obstacle scenarios "
+        "(the avoiding expert, the cloned model, the plain expert) and film a warned pass; with --rl-steps N also train "
         "DQN (dqn-pre-cnn) on the cloned network's features and evaluate it on the same tracks; write report.html",
     )
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (report.html and everything it shows)")

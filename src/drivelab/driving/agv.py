@@ -435,15 +435,22 @@ def run_scenario(
     progress: bool = False,
     max_seconds: float | None = None,
 ) -> tuple[ScenarioRun, DriveResult]:
-    """One drive of ``pilot`` over the route of ``scenario`` with ``seed`` on the simulator's track."""
+    """One drive of ``pilot`` over the route of ``scenario`` with ``seed`` on the simulator's track.
+
+    A :class:`WarningPart` among ``parts`` is the run's warning (so that a :class:`~drivelab.driving.parts.VideoPart`
+    placed after it can draw its fields); ``estimator`` and ``warning`` then must be left out.
+    """
     cfg = ScenarioConfig(scenario, seed)
     sc = cfg.build(sim.track)
     route = sc.route_m if sc.route_m is not None else sim.track.length_m
     limit = max_seconds or route_time_limit_s(route, speed_mps, [o.speed_mps for o in sc.obstacles])
-    metrics, warn = ScenarioMetricsPart(), WarningPart(estimator, warning)
-    result = drive(
-        sim, pilot, laps=None, max_seconds=limit, parts=[metrics, warn, *parts], intervention=SCENARIO_RULE, progress=progress, scenario=sc
-    )
+    given = [p for p in parts if isinstance(p, WarningPart)]
+    if len(given) > 1 or (given and (estimator is not None or warning is not None)):
+        raise ValueError("run_scenario: pass one WarningPart in parts, or estimator/warning, not both")
+    metrics = ScenarioMetricsPart()
+    warn = given[0] if given else WarningPart(estimator, warning)
+    all_parts = [metrics, *parts] if given else [metrics, warn, *parts]
+    result = drive(sim, pilot, laps=None, max_seconds=limit, parts=all_parts, intervention=SCENARIO_RULE, progress=progress, scenario=sc)
     kinds: dict[str, int] = {}
     for k in metrics.hits.values():
         kinds[k] = kinds.get(k, 0) + 1
@@ -518,7 +525,8 @@ def evaluate_scenarios(
     return out
 
 
-def _f(x: float, spec: str = ".2f") -> str:
+def format_or_dash(x: float | None, spec: str = ".2f") -> str:
+    """``x`` formatted, or "-" for a figure that does not exist (None, NaN, inf)."""
     return "-" if x is None or (isinstance(x, float) and (math.isnan(x) or math.isinf(x))) else format(x, spec)
 
 
@@ -539,29 +547,34 @@ def agv_table(evals: Sequence[ScenarioEvaluation]) -> str:
                 continue
             o = ScenarioEvaluation(e.pilot, runs).overall()
             per_km = ", ".join(f"{k} {x:.2f}" for k, x in o["collisions_per_km"].items()) or "0"  # type: ignore[union-attr]
+            f = format_or_dash
             lines.append(
                 f"{name:>13s} {e.pilot:>{width}s} {o['runs']:4d} {o['route_completion_pct']:6.1f} {o['driving_score']:6.1f} "
-                f"{o['collisions']:5d} {per_km:>22s} {o['correct_stops']:6d}/{o['unnecessary_stops']:<6d} {_f(o['min_clearance_m']):>7s} "
-                f"{_f(o['return_time_median_s'], '.1f') + '/' + _f(o['return_time_max_s'], '.1f'):>14s} "
-                f"{_f(o['return_distance_median_m'], '.1f') + '/' + _f(o['return_distance_max_m'], '.1f'):>14s} "
-                f"{_f(o['lead_time_median_s']) + '/' + _f(o['lead_time_min_s']):>14s} {o['missed']:6d} {o['false_warnings_per_km']:5.2f}"
+                f"{o['collisions']:5d} {per_km:>22s} {o['correct_stops']:6d}/{o['unnecessary_stops']:<6d} {f(o['min_clearance_m']):>7s} "
+                f"{f(o['return_time_median_s'], '.1f') + '/' + f(o['return_time_max_s'], '.1f'):>14s} "
+                f"{f(o['return_distance_median_m'], '.1f') + '/' + f(o['return_distance_max_m'], '.1f'):>14s} "
+                f"{f(o['lead_time_median_s']) + '/' + f(o['lead_time_min_s']):>14s} {o['missed']:6d} {o['false_warnings_per_km']:5.2f}"
             )
         if name != scen[-1]:
             lines.append("")
     return "\n".join(lines)
 
 
-def write_agv_json(evals: Sequence[ScenarioEvaluation], path: str | os.PathLike[str]) -> None:
-    def clean(x: object) -> object:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(y) for k, y in x.items()}
-        if isinstance(x, list):
-            return [clean(y) for y in x]
-        return x
+def json_clean(x: object) -> object:
+    """Figures as strict JSON: a missing figure (NaN, inf) becomes null, in dicts and lists too."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: json_clean(y) for k, y in x.items()}
+    if isinstance(x, list):
+        return [json_clean(y) for y in x]
+    return x
 
-    doc = {"pilots": [{"pilot": e.pilot, "overall": clean(e.overall()), "runs": [clean(r.summary()) for r in e.runs]} for e in evals]}
+
+def write_agv_json(evals: Sequence[ScenarioEvaluation], path: str | os.PathLike[str]) -> None:
+    doc = {
+        "pilots": [{"pilot": e.pilot, "overall": json_clean(e.overall()), "runs": [json_clean(r.summary()) for r in e.runs]} for e in evals]
+    }
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(doc, indent=2))
 

@@ -55,9 +55,11 @@ class Evaluation:
 def unique_names(specs: Sequence[PilotSpec | Pilot]) -> list[str]:
     """Table names of the pilots: the folder's name, with its parent's when two folders share a name."""
     names = [s.label if isinstance(s, PilotSpec) else s.name for s in specs]
+    labels = list(names)
     for i, s in enumerate(specs):
-        if names.count(names[i]) > 1 and isinstance(s, PilotSpec) and s.path is not None:
-            names[i] = f"{Path(s.path).parent.name}/{Path(s.path).name}"
+        if labels.count(labels[i]) > 1 and isinstance(s, PilotSpec) and s.path is not None:
+            parts = Path(os.path.abspath(s.path)).parts
+            names[i] = "/".join(parts[-(labels[i].count("/") + 2) :])  # one folder more than the label shows
     return names
 
 
@@ -122,12 +124,13 @@ def evaluate(
     from tqdm import tqdm
 
     ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
+    bar = tqdm(total=len(specs) * len(tracks), unit="drive", desc="evaluating", disable=not progress, leave=False)
+    try:
         futures = [
             [pool.submit(_drive_in_worker, s, n, t, laps, max_seconds, sim_config, rule, False) for t in tracks]
             for s, n in zip(specs, names, strict=False)
         ]
-        bar = tqdm(total=len(specs) * len(tracks), unit="drive", desc="evaluating", disable=not progress, leave=False)
         results = []
         for row in futures:
             out = []
@@ -135,8 +138,26 @@ def evaluate(
                 out.append(f.result())
                 bar.update(1)
             results.append(out)
+    except BaseException:
+        # Ctrl-C, SIGTERM (the CLI turns it into SystemExit) or a failed drive: stop the other drives now, or the
+        # workers would go on driving their queued tracks for minutes after this process has gone
+        terminate_workers(pool)
+        raise
+    finally:
         bar.close()
+    pool.shutdown()
     return [Evaluation(n, r, rule) for n, r in zip(names, results, strict=False)]
+
+
+def terminate_workers(pool: object) -> None:
+    """Cancel what a ``ProcessPoolExecutor`` has queued and terminate its worker processes."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # the executor offers no public handle on them
+    pool.shutdown(wait=False, cancel_futures=True)  # type: ignore[attr-defined]
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5)
 
 
 def table(evals: list[Evaluation]) -> str:

@@ -46,10 +46,15 @@ class VideoPart(BasePart):
         fps: float = 30.0,
         every: int = 1,
         warning: object | None = None,
+        from_s: float = 0.0,
+        until_s: float = math.inf,
     ) -> None:
-        """``warning``: a :class:`drivelab.driving.agv.WarningPart` (put it before this part): its fields and state are drawn."""
+        """``warning``: a :class:`drivelab.driving.agv.WarningPart` (put it before this part): its fields and state are drawn.
+        ``from_s``, ``until_s``: the window of simulated time that is filmed (nothing is rendered for the video outside it;
+        the drive itself goes on)."""
         self.path = path
         self.warning = warning
+        self.from_s, self.until_s = from_s, until_s
         self.writer = VideoWriter(path, fps / every)
         self.every = every
         self._wanted = cameras
@@ -64,12 +69,12 @@ class VideoPart(BasePart):
         self._trail = []
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
-        return () if index % self.every else self._names
+        return () if index % self.every or not self.from_s <= time_s <= self.until_s else self._names
 
     def on_step(self, step: Step) -> None:
         sim, gt = step.sim, step.gt
         self._trail.append((gt.x_m, gt.y_m))
-        if step.index % self.every:
+        if step.index % self.every or not self.from_s <= gt.time_s <= self.until_s:
             return
         assert self._minimap is not None, "start() the part first"
         base, a = self._minimap

@@ -143,7 +143,15 @@ class PilotSpec:
 
     @property
     def label(self) -> str:
-        return self.kind if self.path is None else Path(self.path).name
+        """The name in tables: the folder's, with its parent's for an RL run's ``checkpoint`` or ``best`` (``runs/cnn/best``)."""
+        if self.path is None:
+            return self.kind
+        p = Path(os.path.abspath(self.path))  # "checkpoint" given from inside the run folder still names the run
+        return f"{p.parent.name}/{p.name}" if p.name in GENERIC_FOLDER_NAMES else p.name
+
+
+#: folder names that say nothing without their parent's (an RL run's last and best checkpoints)
+GENERIC_FOLDER_NAMES = frozenset({"checkpoint", "best"})
 
 
 def pilot_spec(text: str | os.PathLike[str], options: PilotOptions | None = None) -> PilotSpec:

@@ -93,6 +93,11 @@ QLEARN_SPEEDS_MPS = (2.2352, 4.4704)
 #: so a DQN agent on it drove at 24 mph and left the lane in bends. A target speed of 5 or 10 mph keeps every
 #: action at or below the limit, and the finer steering near 0 (the steepest bend needs ~0.3) steers without weaving.
 DQN_CRUISE = (("action", "cruise"), ("steering_values", QLEARN_STEERING), ("speed_values_mps", QLEARN_SPEEDS_MPS))
+#: dqn-pre-cnn's and sac's ``center`` weight, per half lane width of |d| (LaneFollow-v0's: −0.2). At −0.2, 0.5 m off
+#: center costs 0.05 a step against 0.33 of progress at 10 mph, and dqn-pre-cnn settled there or further out: seed 0
+#: drove 1/20 held-out laps (RMSE 0.61 m) after 20k steps. At −1.0 the same 0.5 m costs 0.27: 20/20 for seeds 0–2
+#: (RMSE 0.07–0.13 m); sac's RMSE went from 0.27 m (25k steps) to 0.13 m (30k) (docs/rl.md).
+CENTER_WEIGHT_STRONG = -1.0
 #: dqn-avoid's training episodes: a scenario drawn per episode ("none": plain lane following). Not road_blocked:
 #: its route ends before the blocked road, so an agent would never be asked to stop there (the expert's job)
 AVOID_SCENARIOS = ("none", "lane_box", "lane_cones", "stopped_car", "lane_blocked", "shoulder", "slow_vehicle")
@@ -164,7 +169,7 @@ AGENTS: dict[str, AgentSpec] = {
             "pilotnet",
             DQNConfig(buffer_size=20_000, learning_starts=1_000, exploration_fraction=0.2),
             20_000,
-            DQN_CRUISE,
+            (*DQN_CRUISE, ("reward", replace(lane_follow_reward(), center=CENTER_WEIGHT_STRONG))),
         ),
         AgentSpec(
             "dqn-avoid",
@@ -190,7 +195,7 @@ AGENTS: dict[str, AgentSpec] = {
             "vector",
             SACConfig(),
             100_000,
-            (("action", "continuous"),),
+            (("action", "continuous"), ("reward", replace(lane_follow_reward(), center=CENTER_WEIGHT_STRONG))),
         ),
     )
 }

@@ -56,6 +56,10 @@ class Palette:
     hills_near: tuple[int, int, int] = (70, 100, 70)
 
 
+#: the ground texture's largest side in pixels (its resolution coarsens beyond): at the cap the texture and its mip
+#: pyramid hold ~580 MB, ~2 GB while building
+MAX_TEXTURE_PX = 12_000
+
 _PALETTES = (
     Palette(),
     Palette(asphalt=(70, 70, 74), grass=(104, 128, 60), shoulder=(160, 140, 100)),  # dark road, dry grass
@@ -149,7 +153,9 @@ def build_world(track: Track, config: WorldConfig | None = None) -> World:
     objects = _place_objects(track, cfg, rng)
     res = cfg.texture_m_per_px
     x0, y0, x1, y1 = track.bounds(margin_m=40.0)
-    res = max(res, (x1 - x0) / 30000, (y1 - y0) / 30000)  # OpenCV maps are limited to 32767 px
+    # coarser for very large tracks: OpenCV maps stop at 32767 px, and memory (~3 B/px plus a float32 noise layer while
+    # building) should not explode; every procedural track (at most ~7000 px at 0.08 m/px) is below the cap
+    res = max(res, (x1 - x0) / MAX_TEXTURE_PX, (y1 - y0) / MAX_TEXTURE_PX)
     width, height = int(math.ceil((x1 - x0) / res)) + 1, int(math.ceil((y1 - y0) / res)) + 1
     tex = _ground_texture(track, palette, (x0, y1), res, (width, height), rng)
     if cfg.shadows:
