@@ -33,6 +33,7 @@ from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
 from drivelab.errors import FileFormatError, MissingFileError
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.expert import ExpertConfig
+from drivelab.sim.scenario import Scenario
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.types import MPH_TO_MPS, Observation
 
@@ -348,20 +349,18 @@ def calibrate(
     from drivelab.driving.agv import WarningPart
 
     check_training_split(tracks, seeds, "perception calibration")
+
+    def expert_drive(sim: Simulator, part: BasePart, sc: Scenario, limit: float) -> None:
+        """The avoiding expert over the route (the same drive each time: its driving ignores the warning)."""
+        pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph))
+        drive(sim, pilot, laps=None, max_seconds=limit, parts=[part], scenario=sc, progress=False)
+
     est = PerceptionEstimator(net=net, threshold=0.5)
     traces = []
     for sim, name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, sim_config, "validation drives", progress):
         limit = min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds or math.inf)
         trace = _Trace(est)
-        drive(
-            sim,
-            AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph)),
-            laps=None,
-            max_seconds=limit,
-            parts=[trace],
-            scenario=sc,
-            progress=False,
-        )
+        expert_drive(sim, trace, sc, limit)
         traces.append((sim.track_seed, name, seed, sc, limit, trace.values))
     rows = []
     sims = {t: Simulator(t, sim_config) for t in tracks}
@@ -369,15 +368,7 @@ def calibrate(
         lead, missed, false, km = [], 0, 0, 0.0
         for t, _name, _seed, sc, limit, values in traces:
             part = WarningPart(_Replay(values, th))
-            drive(
-                sims[t],
-                AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph)),
-                laps=None,
-                max_seconds=limit,
-                parts=[part],
-                scenario=sc,
-                progress=False,
-            )
+            expert_drive(sims[t], part, sc, limit)
             lead += [part.lead_s[i] for i in sorted(part.lead_s)]
             missed += len(part.missed)
             false += part.false_warnings

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from drivelab.cli.common import seed_range, track_range
+from drivelab.cli.common import seed_range, track_range, training_fields
 
 _SCENARIOS_HELP = (
     "comma-separated scenario names or 'all' (lane_box, lane_cones, stopped_car, lane_blocked, road_blocked, shoulder, slow_vehicle)"
@@ -213,14 +213,7 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     cfg = TrainConfig(
-        epochs=args.epochs,
-        batch=args.batch,
-        lr=args.lr,
-        val=args.val,
-        seed=args.seed,
-        patience=args.patience,
-        balance=args.balance,
-        workers=args.workers,
+        **training_fields(args),  # type: ignore[arg-type]
         threads=args.threads,
         augment=AugmentConfig() if args.flip else AugmentConfig(flip_prob=0.0),
     )

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drivelab.cli.common import training_fields
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -44,16 +46,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from drivelab.cloning.train import TrainConfig, train
 
     cfg = TrainConfig(
-        epochs=args.epochs,
-        batch=args.batch,
-        lr=args.lr,
-        val=args.val,
-        seed=args.seed,
-        patience=args.patience,
+        **training_fields(args),  # type: ignore[arg-type]
         label=args.label,
         throttle=args.throttle,
-        balance=args.balance,
-        workers=args.workers,
         augment=augment_from_args(args.side_correction),
     )
     res = train(args.data, args.out, cfg, resume=args.resume)

@@ -41,6 +41,15 @@ def seed_range(text: str) -> list[int]:
         ) from None
 
 
+#: the PilotNet training options that ``drivelab train`` and ``drivelab agv train-pilot`` share (TrainConfig fields)
+TRAINING_ARGS = ("epochs", "batch", "lr", "val", "seed", "patience", "balance", "workers")
+
+
+def training_fields(args: argparse.Namespace) -> dict[str, object]:
+    """The shared :class:`~drivelab.cloning.train.TrainConfig` fields from the parsed options."""
+    return {name: getattr(args, name) for name in TRAINING_ARGS}
+
+
 def add_world_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("world and scenario")
     g.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
