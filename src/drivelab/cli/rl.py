@@ -12,8 +12,9 @@ from drivelab.rl.validate import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DE
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "rl",
-        help="deep reinforcement learning: train agents on LaneFollow-v0",
-        description="Deep reinforcement learning (the paper's §5-6). Evaluate a run with drivelab evaluate RUN_DIR.",
+        help="deep reinforcement learning: train agents on LaneFollow-v0 (or a gymnasium env with --env)",
+        description="Deep reinforcement learning (the paper's §5-6). Evaluate a LaneFollow-v0 run with drivelab evaluate RUN_DIR, "
+        "a run trained with --env with drivelab rl score RUN_DIR.",
     )
     rl = p.add_subparsers(dest="rl_command", required=True, metavar="RL_COMMAND")
 
@@ -24,7 +25,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, type=Path, help="the run folder")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    t.add_argument("--env", default=None, help="a gymnasium id instead of drivelab/LaneFollow-v0 (e.g. CarRacing-v3, discrete for DQN)")
+    t.add_argument(
+        "--env",
+        default=None,
+        help="a gymnasium id instead of drivelab/LaneFollow-v0, for --agent dqn-cnn (e.g. CarRacing-v3: discrete actions, "
+        "4 frames held, gray 64x64, 4 stacked; validated by its mean return, --val-tracks/--val-seconds do not apply; "
+        "grade it with drivelab rl score; needs Box2D: pip install -e '.[bench]')",
+    )
     t.add_argument("--pretrained", default=None, help="dqn-pre-cnn: a model folder from drivelab train")
     t.add_argument("--fine-tune", action="store_true", help="dqn-pre-cnn: train the PilotNet trunk too (default: frozen)")
     t.add_argument("--buffer", type=int, default=None, help="replay capacity in transitions (default: the agent's)")
@@ -32,6 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--no-replay", action="store_true", help="do not save the replay buffer with checkpoints (resume refills it)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--stop-after", type=int, default=None, help="stop (checkpointed, resumable with --resume) at this many env steps")
+    t.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="stop (checkpointed, resumable) after this many minutes of this call's training (validation excluded)",
+    )
     t.add_argument("--threads", type=int, default=1, help="torch threads of the learner (default 1: fastest for these networks)")
     t.add_argument(
         "--eval-every",
@@ -53,6 +66,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"a validation drive ends after a lap or this many simulated seconds (default {DEFAULT_VAL_MAX_SECONDS:g})",
     )
     t.set_defaults(handler=_train)
+
+    sc = rl.add_parser(
+        "score",
+        help="mean return of a run trained on a foreign env (--env): one episode per test seed",
+        description="A run trained with --env (e.g. CarRacing-v3): its greedy policy's return (the env's own reward) "
+        "over --episodes episodes with reset seeds from --first-seed on (never trained or validated on). "
+        "LaneFollow-v0 runs are graded by drivelab evaluate.",
+    )
+    sc.add_argument("run", type=Path, help="the run folder (its best checkpoint; RUN/checkpoint: the last)")
+    sc.add_argument("--episodes", type=int, default=20)
+    sc.add_argument("--first-seed", type=int, default=None, help="reset seed of the first episode (default 2000000)")
+    sc.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    sc.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sc.set_defaults(handler=_score)
 
     a = rl.add_parser("agents", help="list the agents")
     a.set_defaults(handler=_agents)
@@ -79,6 +106,7 @@ def _train(args: argparse.Namespace) -> int:
             save_replay=not args.no_replay,
             progress=not args.no_progress,
             stop_after=args.stop_after,
+            max_minutes=args.max_minutes,
             torch_threads=args.threads,
             eval_every=args.eval_every,
             val_tracks=tuple(args.val_tracks),
@@ -91,15 +119,43 @@ def _train(args: argparse.Namespace) -> int:
         f"({state['num_timesteps'] / max(wall, 1e-9):.0f} steps/s, learner {state['learner_s'] / max(wall, 1e-9):.0%} of the time); "
         f"curve in {args.out / 'learning_curve.png'}"
     )
-    from drivelab.rl.validate import read_best
+    from drivelab.rl.validate import ReturnScore, read_best
 
     best = read_best(args.out)
-    if best is not None:
+    if isinstance(best, ReturnScore):
+        print(
+            f"best checkpoint {args.out / 'best'}: {best.env_steps:,} steps, mean return {best.mean_return:.1f} over "
+            f"{best.episodes} validation episodes (drivelab rl score {args.out} grades it on 20 test episodes)"
+        )
+    elif best is not None:
         print(
             f"best checkpoint {args.out / 'best'}: {best.env_steps:,} steps, {best.clean_laps}/{best.tracks} clean validation laps, "
             f"autonomy {best.autonomy_pct:.1f} %, RMSE {best.lateral_rmse_m:.3f} m (drivelab evaluate {args.out} drives it; "
             f"{args.out / 'checkpoint'}: the last)"
         )
+    return 0
+
+
+def _score(args: argparse.Namespace) -> int:
+    import json
+
+    from drivelab._io import atomic_write_text
+    from drivelab.errors import ConfigError
+    from drivelab.rl.agents import check_positive_int
+    from drivelab.rl.foreign import FOREIGN_TEST_SEED, score
+    from drivelab.rl.pilot import run_and_checkpoint
+
+    run, checkpoint = run_and_checkpoint(args.run)
+    first = FOREIGN_TEST_SEED if args.first_seed is None else args.first_seed
+    if first < 0:
+        raise ConfigError(f"--first-seed must be >= 0 (a reset seed), got {first}")
+    s = score(run, checkpoint, check_positive_int("--episodes", args.episodes), first, progress=not args.no_progress)
+    print(
+        f"{args.run}: mean return {s['mean_return']:.1f} ± {s['std_return']:.1f} over {s['episodes']} episodes "
+        f"(min {s['min_return']:.1f}, max {s['max_return']:.1f}; seeds {first}-{first + s['episodes'] - 1}; {s['wall_s']:.0f} s)"
+    )
+    if args.json is not None:
+        atomic_write_text(args.json, json.dumps(s, indent=1) + "\n")
     return 0
 
 

@@ -93,10 +93,11 @@ QLEARN_SPEEDS_MPS = (2.2352, 4.4704)
 #: so a DQN agent on it drove at 24 mph and left the lane in bends. A target speed of 5 or 10 mph keeps every
 #: action at or below the limit, and the finer steering near 0 (the steepest bend needs ~0.3) steers without weaving.
 DQN_CRUISE = (("action", "cruise"), ("steering_values", QLEARN_STEERING), ("speed_values_mps", QLEARN_SPEEDS_MPS))
-#: dqn-pre-cnn's and sac's ``center`` weight, per half lane width of |d| (LaneFollow-v0's: −0.2). At −0.2, 0.5 m off
-#: center costs 0.05 a step against 0.33 of progress at 10 mph, and dqn-pre-cnn settled there or further out: seed 0
-#: drove 1/20 held-out laps (RMSE 0.61 m) after 20k steps. At −1.0 the same 0.5 m costs 0.27: 20/20 for seeds 0–2
-#: (RMSE 0.07–0.13 m); sac's RMSE went from 0.27 m (25k steps) to 0.13 m (30k) (docs/rl.md).
+#: the DQN agents' on images and sac's ``center`` weight, per half lane width of |d| (LaneFollow-v0's: −0.2). At −0.2,
+#: 0.5 m off center costs 0.05 a step against 0.33 of progress at 10 mph, and dqn-pre-cnn settled there or further out:
+#: seed 0 drove 1/20 held-out laps (RMSE 0.61 m) after 20k steps. At −1.0 the same 0.5 m costs 0.27: dqn-pre-cnn 20/20
+#: for seeds 0–2 (RMSE 0.07–0.13 m), dqn-cnn 20/20 at 10k steps for seeds 0–2 (16/20 at 50k with −0.2), dqn-flatten
+#: RMSE 0.44 → 0.05 m; sac's from 0.27 m (25k steps, −0.2) to 0.13 m (30k) and 0.086 m (50k) (docs/rl.md).
 CENTER_WEIGHT_STRONG = -1.0
 #: dqn-avoid's training episodes: a scenario drawn per episode ("none": plain lane following). Not road_blocked:
 #: its route ends before the blocked road, so an agent would never be asked to stop there (the expert's job)
@@ -145,7 +146,8 @@ AGENTS: dict[str, AgentSpec] = {
             "flatten",
             "vector",
             DQNConfig(net_arch=(256, 256)),
-            200_000,
+            100_000,  # with center −1.0: 20/20 held-out laps at 100k, RMSE 0.049 m (−0.2: 20/20, 0.442 m)
+            (("reward", replace(lane_follow_reward(), center=CENTER_WEIGHT_STRONG)),),
         ),
         AgentSpec(
             "dqn-cnn",
@@ -155,10 +157,12 @@ AGENTS: dict[str, AgentSpec] = {
             "paper_cnn",
             # 64×64 instead of 84×84: a gradient step costs 38 ms instead of 53 ms (quiet; 45 vs 110 ms on a busy
             # core; benchmarks/cnn_step_cost.py), and the road ahead is still ~40 px wide. lr 2.5e-4 and ε over 20 %
-            # of the run: the settings it learned with (16/20 held-out laps at 50k steps, docs/rl.md).
+            # of a 60k run (to 0.05 at 12k): the settings it learned with. With the center weight −1.0 it drove 20/20
+            # held-out laps at 10k steps for seeds 0, 1, 2 (RMSE 0.15–0.20 m; seed 0 and 1 at 20k: 0.08, 0.10 m);
+            # with −0.2, 16/20 at 50k (docs/rl.md).
             DQNConfig(buffer_size=100_000, learning_starts=2_000, learning_rate=2.5e-4, exploration_fraction=0.2),
-            200_000,
-            DQN_CRUISE,
+            60_000,
+            (*DQN_CRUISE, ("reward", replace(lane_follow_reward(), center=CENTER_WEIGHT_STRONG))),
             image_size=(64, 64),
         ),
         AgentSpec(
@@ -194,7 +198,7 @@ AGENTS: dict[str, AgentSpec] = {
             "waypoints",
             "vector",
             SACConfig(),
-            100_000,
+            50_000,  # 20/20 held-out laps, RMSE 0.086 m at 50k (validation RMSE 0.39, 0.16, 0.15, 0.11, 0.096 m at 10k…50k)
             (("action", "continuous"), ("reward", replace(lane_follow_reward(), center=CENTER_WEIGHT_STRONG))),
         ),
     )

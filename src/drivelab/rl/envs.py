@@ -132,7 +132,9 @@ def env_factory(
                 torch.set_num_threads(1)  # the frozen trunk runs in every env process
             env = make_lane_follow(spec, features_from=features_from, **overrides)
         else:
-            env = gym.make(env_id, **({"continuous": False} if env_id.startswith("CarRacing") and spec.algorithm == "dqn" else {}))
+            from drivelab.rl.foreign import make_foreign
+
+            env = make_foreign(env_id, spec.algorithm)
         env.reset(seed=seed + rank)
         return Monitor(env)
 

@@ -55,7 +55,10 @@ class RLPilot:
         if not (run / self.checkpoint / "state.json").is_file():
             raise MissingFileError(run / self.checkpoint / "state.json", "no such checkpoint in this RL run (train it first)")
         if meta.get("foreign_env"):
-            raise IncompatibleModelError(f"{run}: trained on {meta['env_id']}, not on drivelab's LaneFollow-v0: it cannot drive here")
+            raise IncompatibleModelError(
+                f"{run}: trained on {meta['env_id']}, not on drivelab's LaneFollow-v0: it cannot drive here "
+                f"(drivelab rl score {run} grades it)"
+            )
         self.name, self.meta = run.name, meta
         self.spec = agent_spec(meta["agent"])
         kw = dict(meta["env_kwargs"])

@@ -3,10 +3,13 @@
 One folder per run (see :mod:`drivelab.rl.checkpoint` for its files). A run resumed with
 ``--resume`` continues from its last checkpoint with the same step count, ε schedule, target
 network, optimizer moments and (unless ``--no-replay``) replay buffer; the episode in progress
-at the interruption is lost, and RNG streams restart from the seed and the step count.
+at the interruption is lost. RNG streams restart: Q-learning's from the seed and the step count;
+SB3's and the envs' from the seed alone, so a resumed SB3 session draws the first session's
+training tracks again.
 
 Every ``eval_every`` env steps (and at the end of the run) the policy is validated on reserved
-training-range tracks and the best-scoring one is kept as ``RUN/best/`` (:mod:`drivelab.rl.validate`);
+training-range tracks (a foreign env, ``--env``: by its mean return on reserved reset seeds,
+:mod:`drivelab.rl.foreign`) and the best-scoring one is kept as ``RUN/best/`` (:mod:`drivelab.rl.validate`);
 the RL pilot drives that one by default. Validation rows go to ``learning_curve.csv`` beside the
 episodes (``val_*`` columns) and the validation time is kept out of ``wall_s`` (``validation_s``).
 """
@@ -42,16 +45,19 @@ from drivelab.rl.validate import (
     DEFAULT_EVAL_EVERY,
     DEFAULT_VAL_MAX_SECONDS,
     DEFAULT_VAL_TRACKS,
+    ReturnScore,
     ValidationScore,
     check_val_tracks,
     promote,
     read_best,
     validate,
+    validate_foreign,
 )
 
 EPISODE_FIELDS = ("env_steps", "wall_s", "episode", "return", "length", "progress_m", "lap_fraction", "laps", "end_reason", "track")
 #: a validation row (``episode`` empty): clean laps of laps driven on the validation tracks, autonomy, RMSE, speed, 1 if it became the best
-VAL_FIELDS = ("val_clean_laps", "val_laps", "val_autonomy_pct", "val_rmse_m", "val_mph", "val_best")
+#: (a foreign env's validation: ``val_laps`` holds its episodes, ``val_return`` their mean return)
+VAL_FIELDS = ("val_clean_laps", "val_laps", "val_autonomy_pct", "val_rmse_m", "val_mph", "val_best", "val_return")
 CURVE_FIELDS = EPISODE_FIELDS + VAL_FIELDS
 
 
@@ -73,6 +79,9 @@ class TrainOptions:
     save_replay: bool = True
     progress: bool = True
     stop_after: int | None = None  #: stop (checkpointed, resumable) once the run reaches this many env steps: time-boxed runs, tests
+    max_minutes: float | None = (
+        None  #: stop (checkpointed, resumable) after this many minutes of this call's training (validation excluded)
+    )
     env_overrides: tuple[tuple[str, Any], ...] = ()  #: EnvConfig fields for LaneFollow-v0 (e.g. a fixed easy track in tests)
     torch_threads: int = 1  #: torch intra-op threads of the learner: 1 is fastest for these small networks (7x on a busy 2-core machine)
     eval_every: int = DEFAULT_EVAL_EVERY  #: env steps between validations that keep the best checkpoint (0: none)
@@ -149,7 +158,10 @@ def check_validation_options(opts: TrainOptions) -> None:
     """Bad validation options fail before the run folder is touched."""
     if isinstance(opts.eval_every, bool) or not isinstance(opts.eval_every, int) or opts.eval_every < 0:
         raise ConfigError(f"--eval-every must be an integer >= 0 (0: no validation), got {opts.eval_every!r}")
-    if opts.eval_every:
+    m = opts.max_minutes
+    if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float)) or not (math.isfinite(m) and m > 0)):
+        raise ConfigError(f"--max-minutes must be a positive number of minutes, got {opts.max_minutes!r}")
+    if opts.eval_every and opts.env_id is None:
         check_val_tracks(opts.val_tracks)
         m = opts.val_max_seconds
         if m is not None and not (isinstance(m, (int, float)) and math.isfinite(m) and m > 0):
@@ -164,9 +176,10 @@ class Validator:
 
         check_validation_options(opts)
         self.out, self.every, self.curve = out, opts.eval_every, curve
-        self.tracks = check_val_tracks(opts.val_tracks) if self.every else ()
+        self.foreign = opts.env_id is not None  # validated by its mean return on FOREIGN_VALIDATION_SEEDS
+        self.tracks = check_val_tracks(opts.val_tracks) if self.every and not self.foreign else ()
         self.max_seconds = opts.val_max_seconds
-        self.best: ValidationScore | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
+        self.best: ValidationScore | ReturnScore | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
         self.total_s = float(state.get("validation_s", 0.0))
         self.session_s = 0.0
         self.last_at = int(state.get("validated_at", -1))
@@ -176,7 +189,7 @@ class Validator:
     def due(self, step: int) -> bool:
         return step >= self.next_at
 
-    def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> ValidationScore:
+    def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> ValidationScore | ReturnScore:
         """Save the policy with ``save_candidate(folder)``, grade it, promote it if it is the best so far."""
         import shutil
 
@@ -185,7 +198,13 @@ class Validator:
         shutil.rmtree(cand, ignore_errors=True)
         cand.mkdir()
         save_candidate(cand)
-        score = validate(self.out, CANDIDATE_DIR, step, self.tracks, self.max_seconds)
+        score: ValidationScore | ReturnScore
+        if self.foreign:
+            from drivelab.rl.foreign import FOREIGN_VALIDATION_SEEDS
+
+            score = validate_foreign(self.out, CANDIDATE_DIR, step, FOREIGN_VALIDATION_SEEDS)
+        else:
+            score = validate(self.out, CANDIDATE_DIR, step, self.tracks, self.max_seconds)
         is_best = score.beats(self.best)
         if is_best:
             promote(self.out, cand, score)
@@ -195,24 +214,25 @@ class Validator:
         self.total_s += score.eval_s
         self.session_s += score.eval_s
         self.last_at = step
-        self.curve.add(
-            {
-                "env_steps": step,
-                "wall_s": round(wall_s, 2),
-                "val_clean_laps": score.clean_laps,
-                "val_laps": score.tracks,
-                "val_autonomy_pct": score.autonomy_pct,
-                "val_rmse_m": score.lateral_rmse_m,
-                "val_mph": score.mean_speed_mph,
-                "val_best": int(is_best),
-            }
-        )
-        if log is not None:
-            log(
-                f"validation at {step:,} steps: {score.clean_laps}/{score.tracks} clean laps, autonomy {score.autonomy_pct:.1f} %, "
-                f"RMSE {score.lateral_rmse_m:.3f} m, {score.mean_speed_mph:.1f} mph ({score.eval_s:.0f} s)"
-                + ("  -> best" if is_best else "")
+        row: dict[str, Any] = {"env_steps": step, "wall_s": round(wall_s, 2), "val_best": int(is_best)}
+        if isinstance(score, ReturnScore):
+            row.update(val_laps=score.episodes, val_return=score.mean_return)
+            text = f"mean return {score.mean_return:.1f} ± {score.std_return:.1f} over {score.episodes} episodes"
+        else:
+            row.update(
+                val_clean_laps=score.clean_laps,
+                val_laps=score.tracks,
+                val_autonomy_pct=score.autonomy_pct,
+                val_rmse_m=score.lateral_rmse_m,
+                val_mph=score.mean_speed_mph,
             )
+            text = (
+                f"{score.clean_laps}/{score.tracks} clean laps, autonomy {score.autonomy_pct:.1f} %, "
+                f"RMSE {score.lateral_rmse_m:.3f} m, {score.mean_speed_mph:.1f} mph"
+            )
+        self.curve.add(row)
+        if log is not None:
+            log(f"validation at {step:,} steps: {text} ({score.eval_s:.0f} s)" + ("  -> best" if is_best else ""))
         return score
 
     def state(self) -> dict[str, Any]:
@@ -220,7 +240,10 @@ class Validator:
 
     def postfix(self) -> str:
         b = self.best
-        return f"  best {b.clean_laps}/{b.tracks} @{b.env_steps // 1000}k" if b is not None else ""
+        if b is None:
+            return ""
+        what = f"{b.mean_return:.0f}" if isinstance(b, ReturnScore) else f"{b.clean_laps}/{b.tracks}"
+        return f"  best {what} @{b.env_steps // 1000}k"
 
 
 def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
@@ -231,29 +254,40 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
 
     every = read_curve(csv_path)
     rows, vals = episode_rows(every), validation_rows(every)
-    fig, axes = plt.subplots(3 if vals else 2, 2, figsize=(10, 9.5 if vals else 6.5), sharey="row")
+    # a foreign env has no laps: its episodes' row is the return only
+    curves = [("return", "episode return")] + (
+        [("lap_fraction", "lap completed (fraction)")] if any(math.isfinite(float(r["lap_fraction"] or "nan")) for r in rows) else []
+    )
+    n_rows = len(curves) + bool(vals)
+    fig, axes = plt.subplots(n_rows, 2, figsize=(10, 1.0 + 2.85 * n_rows), sharey="row", squeeze=False)
     if vals:  # clean laps (%) and autonomy on the validation tracks, the best checkpoint ringed
         vx = np.array([float(r["env_steps"]) for r in vals])
         vw = np.array([float(r["wall_s"]) for r in vals]) / 60
-        clean = np.array([100 * float(r["val_clean_laps"]) / max(float(r["val_laps"]), 1) for r in vals])
-        auto = np.array([float(r["val_autonomy_pct"]) for r in vals])
+        foreign = vals[-1].get("val_return") not in (None, "")  # a foreign env: its mean return
+        if foreign:
+            series = [(np.array([float(r["val_return"]) for r in vals]), "o-", "tab:green", "mean return")]
+        else:
+            clean = np.array([100 * float(r["val_clean_laps"]) / max(float(r["val_laps"]), 1) for r in vals])
+            auto = np.array([float(r["val_autonomy_pct"]) for r in vals])
+            series = [(clean, "o-", "tab:green", "clean laps %"), (auto, "s--", "tab:purple", "autonomy %")]
         best = np.array([r["val_best"] == "1" for r in vals])
         for j, (x, xlabel) in enumerate(((vx, "env steps"), (vw, "wall time (min, validation excluded)"))):
-            ax = axes[2, j]
-            ax.plot(x, clean, "o-", color="tab:green", label="clean laps %")
-            ax.plot(x, auto, "s--", ms=4, color="tab:purple", label="autonomy %")
+            ax = axes[-1, j]
+            for y, style, color, label in series:
+                ax.plot(x, y, style, ms=4, color=color, label=label)
             for k, xb in enumerate(x[best]):  # the policies that became RUN/best
                 ax.axvline(xb, color="black", ls=":", lw=1, label="new best checkpoint" if k == 0 else None)
-            ax.set_ylim(-3, 103)
+            if not foreign:
+                ax.set_ylim(-3, 103)
             ax.set_xlim(left=0)
             ax.set_xlabel(xlabel)
-            ax.set_ylabel(f"validation, {vals[-1]['val_laps']} track(s)")
+            ax.set_ylabel(f"validation, {vals[-1]['val_laps']} {'episode' if foreign else 'track'}(s)")
             ax.grid(alpha=0.3)
-        axes[2, 0].legend(loc="lower right", fontsize=8)
+        axes[-1, 0].legend(loc="lower right", fontsize=8)
     if rows:
         steps = np.array([float(r["env_steps"]) for r in rows])
         wall = np.array([float(r["wall_s"]) for r in rows]) / 60
-        for i, (key, label) in enumerate((("return", "episode return"), ("lap_fraction", "lap completed (fraction)"))):
+        for i, (key, label) in enumerate(curves):
             y = np.array([float(r[key]) for r in rows])
             k = max(1, min(20, len(y) // 5))
             smooth = np.convolve(y, np.ones(k) / k, mode="valid")
@@ -279,7 +313,7 @@ def _run_meta(spec: AgentSpec, opts: TrainOptions, hyper: Any, steps: int, obs_s
         "algorithm": spec.algorithm,
         "env_id": opts.env_id or "drivelab/LaneFollow-v0",
         "foreign_env": opts.env_id is not None,
-        "env_kwargs": spec.env_kwargs(),
+        "env_kwargs": spec.env_kwargs() if opts.env_id is None else {},  # LaneFollow-v0's settings do not apply to --env
         "env_overrides": dict(opts.env_overrides),
         "seed": opts.seed,
         "n_envs": opts.n_envs,
@@ -322,6 +356,11 @@ def train(opts: TrainOptions) -> dict[str, Any]:
         raise ConfigError(f"agent {spec.name} needs --pretrained MODEL_DIR (a model folder from drivelab train)")
     if opts.env_id is not None and spec.algorithm == "qlearning":
         raise ConfigError("qlearning runs on drivelab/LaneFollow-v0 only (it needs the driving features d, φ, v)")
+    if opts.env_id is not None and spec.extractor != "paper_cnn":
+        raise ConfigError(
+            f"--env {opts.env_id}: agent {spec.name} needs drivelab's LaneFollow-v0 observation; on a foreign env with "
+            "an image observation use --agent dqn-cnn"
+        )
     out = Path(opts.out)
     if not opts.resume and (out / "run.json").exists():
         raise ConfigError(f"{out} already holds a run; use --resume to continue it or another --out")
@@ -391,6 +430,9 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
         def train_wall() -> float:  # training wall time, validations excluded
             return wall0 + time.perf_counter() - start_wall - validator.session_s
 
+        def out_of_time() -> bool:  # --max-minutes: this call's training time
+            return opts.max_minutes is not None and train_wall() - wall0 >= 60 * opts.max_minutes
+
         def snapshot() -> dict[str, Any]:
             return {
                 "num_timesteps": int(model.num_timesteps),
@@ -403,7 +445,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
 
         def checkpoint() -> None:
             save_sb3_checkpoint(model, out / "checkpoint", snapshot(), opts.save_replay)
-            plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} (seed {opts.seed})")
+            plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} on {opts.env_id or 'LaneFollow-v0'} (seed {opts.seed})")
 
         def run_validation() -> None:
             def save(folder: Path) -> None:  # the policy only: no optimizer moments, no replay
@@ -441,7 +483,8 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
                 if episodes["n"]:
                     eps = getattr(model, "exploration_rate", None)
                     bar.set_postfix_str(
-                        f"return {curve.recent('return'):.1f}  lap {curve.recent('lap_fraction'):.0%}"
+                        f"return {curve.recent('return'):.1f}"
+                        + ("" if opts.env_id else f"  lap {curve.recent('lap_fraction'):.0%}")  # a foreign env has no lap
                         + (f"  ε {eps:.2f}" if eps is not None else "")
                         + validator.postfix(),
                         refresh=False,
@@ -451,7 +494,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
                 if model.num_timesteps >= next_ckpt["at"]:
                     next_ckpt["at"] += opts.checkpoint_every
                     checkpoint()
-                if opts.stop_after is not None and model.num_timesteps >= opts.stop_after:
+                if out_of_time() or (opts.stop_after is not None and model.num_timesteps >= opts.stop_after):
                     model._on_step()  # SB3 skips it for the step a callback stops at: keep target sync and ε in step
                     return False
                 return True
@@ -465,7 +508,8 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
             checkpoint()
             bar.close()
             raise
-        if validator.every and model.num_timesteps >= steps and validator.last_at != model.num_timesteps:
+        ended = model.num_timesteps >= steps or out_of_time()
+        if validator.every and ended and validator.last_at != model.num_timesteps:
             run_validation()  # the final policy competes too
         bar.close()
         checkpoint()
@@ -610,6 +654,9 @@ def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path)
     def train_wall() -> float:  # training wall time, validations excluded
         return wall0 + time.perf_counter() - t0 - validator.session_s
 
+    def out_of_time() -> bool:  # --max-minutes: this call's training time
+        return opts.max_minutes is not None and train_wall() - wall0 >= 60 * opts.max_minutes
+
     def snapshot() -> dict[str, Any]:
         return {
             "num_timesteps": step,
@@ -676,11 +723,13 @@ def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path)
                 run_validation()
             if step % opts.checkpoint_every == 0:
                 checkpoint()
+            if out_of_time():
+                break
     except KeyboardInterrupt:
         checkpoint()
         bar.close()
         raise
-    if validator.every and step >= steps and validator.last_at != step:
+    if validator.every and (step >= steps or out_of_time()) and validator.last_at != step:
         run_validation()  # the final table competes too
     bar.close()
     checkpoint()

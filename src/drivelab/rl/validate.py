@@ -45,8 +45,29 @@ DEFAULT_VAL_MAX_SECONDS = 300.0
 DEFAULT_EVAL_EVERY = 5_000
 
 
+class _Score:
+    """What both scores share: an order (``key``), JSON in and out."""
+
+    def key(self) -> tuple[float, ...]:
+        raise NotImplementedError
+
+    def beats(self, other: _Score | None) -> bool:
+        """Strictly better than ``other`` (a tie keeps the earlier checkpoint)."""
+        return other is None or self.key() > other.key()
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)  # type: ignore[call-overload]
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any], where: Path) -> Any:
+        try:
+            return cls(**{k: data[k] for k in cls.__dataclass_fields__})  # type: ignore[attr-defined]
+        except KeyError as e:
+            raise FileFormatError(where, f"validation score without the field {e.args[0]!r}") from None
+
+
 @dataclass(frozen=True)
-class ValidationScore:
+class ValidationScore(_Score):
     """One validation of a policy: the evaluator's overall figures on the validation tracks."""
 
     env_steps: int
@@ -63,19 +84,20 @@ class ValidationScore:
         """The order of scores: more clean laps, then more autonomy, then a lower lateral RMSE."""
         return (float(self.clean_laps), round(self.autonomy_pct, 6), -round(self.lateral_rmse_m, 6))
 
-    def beats(self, other: ValidationScore | None) -> bool:
-        """Strictly better than ``other`` (a tie keeps the earlier checkpoint)."""
-        return other is None or self.key() > other.key()
 
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+@dataclass(frozen=True)
+class ReturnScore(_Score):
+    """One validation of a policy on a foreign env (``--env``): its mean return over the validation episodes."""
 
-    @classmethod
-    def from_json(cls, data: dict[str, Any], where: Path) -> ValidationScore:
-        try:
-            return cls(**{k: data[k] for k in cls.__dataclass_fields__})
-        except KeyError as e:
-            raise FileFormatError(where, f"validation score without the field {e.args[0]!r}") from None
+    env_steps: int
+    episodes: int
+    mean_return: float
+    std_return: float
+    eval_s: float
+
+    def key(self) -> tuple[float]:
+        """The higher mean return."""
+        return (round(self.mean_return, 6),)
 
 
 def check_val_tracks(tracks: Sequence[int]) -> tuple[int, ...]:
@@ -99,18 +121,19 @@ def best_dir(run: Path) -> Path | None:
     return None
 
 
-def read_best(run: Path) -> ValidationScore | None:
+def read_best(run: Path) -> ValidationScore | ReturnScore | None:
     d = best_dir(run)
     if d is None:
         return None
     p = d / SCORE_NAME
     try:
-        return ValidationScore.from_json(json.loads(p.read_text()), p)
+        data = json.loads(p.read_text())
     except ValueError as e:
         raise FileFormatError(p, f"not valid JSON ({e})") from None
+    return (ReturnScore if "mean_return" in data else ValidationScore).from_json(data, p)
 
 
-def promote(run: Path, candidate: Path, score: ValidationScore) -> Path:
+def promote(run: Path, candidate: Path, score: ValidationScore | ReturnScore) -> Path:
     """Make ``candidate`` the run's best checkpoint (with its score.json), by renames."""
     from drivelab.rl.checkpoint import write_json
 
@@ -167,3 +190,14 @@ def validate(run: Path, checkpoint: str, env_steps: int, tracks: Sequence[int], 
         mean_speed_mph=round(float(o["mean_speed_mph"]), 2),
         eval_s=round(time.perf_counter() - t, 2),
     )
+
+
+def validate_foreign(run: Path, checkpoint: str, env_steps: int, seeds: Sequence[int]) -> ReturnScore:
+    """Grade the policy in ``RUN/checkpoint`` of a foreign-env run by its mean return, one episode per seed."""
+    from drivelab.rl.foreign import episode_returns, return_summary
+
+    t = time.perf_counter()
+    with kept_rng_state():
+        returns = episode_returns(run, checkpoint, tuple(seeds))
+    s = return_summary(returns)
+    return ReturnScore(int(env_steps), s["episodes"], s["mean_return"], s["std_return"], round(time.perf_counter() - t, 2))
