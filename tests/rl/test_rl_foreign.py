@@ -100,4 +100,4 @@ def test_max_minutes_stops_a_run_checkpointed_and_resumable(tmp_path):
     assert saved["num_timesteps"] == state["num_timesteps"]
     # the limit is this call's training time: a resumed call trains its own 3 s
     again = train(TrainOptions(**kw, env_overrides=(("track", 3),), resume=True, max_minutes=0.05))
-    assert again["num_timesteps"] > state["num_timesteps"] + 10 and again["wall_s"] >= state["wall_s"] + 3.0
+    assert again["num_timesteps"] > state["num_timesteps"] + 10 and again["wall_s"] >= saved["wall_s"] + 3.0  # from the checkpoint's clock
