@@ -57,8 +57,9 @@ def make_foreign(env_id: str, algorithm: str) -> Any:
     return env
 
 
-def load_foreign_policy(run: Path, checkpoint: str | None = None) -> tuple[Any, dict[str, Any]]:
-    """(the SB3 model with the weights of ``RUN/checkpoint`` — best if any, else the last — , run.json) of a foreign-env run."""
+def load_foreign_policy(run: Path, checkpoint: str | None = None) -> tuple[Any, dict[str, Any], Any]:
+    """(the SB3 model with the weights of ``RUN/checkpoint`` — best if any, else the last —, run.json, the env it was
+    built on) of a foreign-env run; the caller drives and closes the env."""
     from dataclasses import replace
 
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -78,14 +79,15 @@ def load_foreign_policy(run: Path, checkpoint: str | None = None) -> tuple[Any, 
         raise MissingFileError(ckpt / "state.json", "no such checkpoint in this RL run (train it first)")
     hyper = replace(spec.hyper, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items()})
     hyper = replace(hyper, buffer_size=1)
-    env = DummyVecEnv([lambda: make_foreign(meta["env_id"], spec.algorithm)])
+    env = make_foreign(meta["env_id"], spec.algorithm)
     try:
-        model = build_model(spec, env, 0, hyper)
-    finally:
+        model = build_model(spec, DummyVecEnv([lambda: env]), 0, hyper)
+        load_policy_weights(model, ckpt)
+    except BaseException:
         env.close()
-    load_policy_weights(model, ckpt)
+        raise
     model.policy.set_training_mode(False)
-    return model, meta
+    return model, meta, env
 
 
 def episode_returns(
@@ -95,8 +97,7 @@ def episode_returns(
     import torch
     from tqdm import tqdm
 
-    model, meta = load_foreign_policy(Path(run), checkpoint)
-    env = make_foreign(meta["env_id"], meta["algorithm"])
+    model, meta, env = load_foreign_policy(Path(run), checkpoint)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     returns = []
