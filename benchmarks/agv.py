@@ -1,7 +1,7 @@
 """AGV behaviour on obstacles: pilots over held-out tracks × the named scenarios, with the warning's figures.
 
     python benchmarks/agv.py [--tracks 10020-10039] [--seeds 20000] [--scenarios all] [--pilots expert-avoid expert]
-                             [--warning-model DIR] [--json out.json]
+                             [--warning-model DIR] [--jobs 2] [--json out.json]
     python benchmarks/agv.py --merge a.json b.json       # one table from shards run side by side (e.g. by tracks)
 
 Scenario seeds 20000+ are held out and named by no test. Prints the usual table and the AGV
@@ -55,6 +55,49 @@ def merged(paths: list[Path]) -> list[ScenarioEvaluation]:
     return list(out.values())
 
 
+def _shard(
+    pilots: list[str], tracks: list[int], names: list[str], seeds: list[int], scenery: bool, model: str | None, progress: bool = False
+) -> list[ScenarioEvaluation]:
+    """One worker's tracks (pilots are built in the worker: a model does not cross processes)."""
+    if not progress:  # a worker beside others: one torch thread each, not one per core each
+        import torch
+
+        torch.set_num_threads(1)
+    estimator = None
+    if model is not None:
+        from drivelab.agv.perception import PerceptionEstimator
+
+        estimator = lambda: PerceptionEstimator(model)  # noqa: E731
+    cfg = SimConfig(world=WorldConfig(scenery=scenery))
+    return evaluate_scenarios([pilot_spec(p) for p in pilots], tracks, names, seeds, cfg, estimator=estimator, progress=progress)
+
+
+def run_sharded(args: argparse.Namespace, names: list[str]) -> list[ScenarioEvaluation]:
+    """The tracks split over ``--jobs`` processes, the runs put back in track order per pilot."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    jobs = min(args.jobs, len(args.tracks))
+    model = None if args.warning_model is None else str(args.warning_model)
+    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    out: dict[str, ScenarioEvaluation] = {}
+    with ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+        futures = [pool.submit(_shard, args.pilots, [t], names, args.seeds, not args.no_scenery, model) for t in args.tracks]
+        try:
+            results = [f.result() for f in tqdm(futures, unit="track", desc=f"scenarios ({jobs} processes)")]
+        except BaseException:
+            pool.shutdown(cancel_futures=True)
+            raise
+        for evals in results:
+            for e in evals:
+                ev = out.setdefault(e.pilot, ScenarioEvaluation(e.pilot, []))
+                ev.runs.extend(e.runs)
+                ev.drives.extend(e.drives)
+    return list(out.values())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tracks", type=track_range, default=track_range("10020-10039"))
@@ -63,6 +106,7 @@ def main() -> None:
     ap.add_argument("--pilots", nargs="+", default=["expert-avoid", "expert"])
     ap.add_argument("--warning-model", type=Path, default=None, help="an obstacle perception model: the warning runs on the camera")
     ap.add_argument("--no-scenery", action="store_true")
+    ap.add_argument("--jobs", type=int, default=1, help="processes, one track at a time each (default 1)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--merge", type=Path, nargs="+", default=None, help="print one AGV table from these --json files and exit")
     args = ap.parse_args()
@@ -72,15 +116,16 @@ def main() -> None:
         print(f"\n{sum(len(e.runs) for e in evals)} scenario runs from {len(args.merge)} files")
         return
     names = list(NAMED_SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
-    cfg = SimConfig(world=WorldConfig(scenery=not args.no_scenery))
-    estimator = None
-    if args.warning_model is not None:
-        from drivelab.agv.perception import PerceptionEstimator
-
-        folder = args.warning_model
-        estimator = lambda: PerceptionEstimator(folder)  # noqa: E731
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    if not args.tracks:
+        ap.error("--tracks names no track")
     t0 = time.monotonic()
-    evals = evaluate_scenarios([pilot_spec(p) for p in args.pilots], args.tracks, names, args.seeds, cfg, estimator=estimator)
+    model = None if args.warning_model is None else str(args.warning_model)
+    if args.jobs > 1:
+        evals = run_sharded(args, names)
+    else:
+        evals = _shard(args.pilots, args.tracks, names, args.seeds, not args.no_scenery, model, progress=True)
     wall = time.monotonic() - t0
     print(table([e.evaluation(SCENARIO_RULE) for e in evals]))
     print()

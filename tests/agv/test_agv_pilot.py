@@ -10,6 +10,8 @@ import pytest
 
 from drivelab.agv.pilot import (
     PILOT_CARD,
+    Arbitration,
+    ArbitrationConfig,
     CameraAvoidingPilot,
     PilotCard,
     SpeedPolicy,
@@ -44,8 +46,9 @@ def test_a_dropped_estimate_is_dead_reckoned_for_hold_s_then_released_and_distan
 
 
 class _FakeSteering:
-    def __init__(self) -> None:
+    def __init__(self, steering: float = 0.25) -> None:
         self.seen: list[Observation] = []
+        self.steering = steering
 
     def reset(self) -> None:
         pass
@@ -55,7 +58,7 @@ class _FakeSteering:
 
     def act(self, observation: Observation) -> Controls:
         self.seen.append(observation)
-        return Controls(throttle=0.3, steering=0.25, brake=0.0)
+        return Controls(throttle=0.3, steering=self.steering, brake=0.0)
 
 
 class _FakePerception:
@@ -102,20 +105,90 @@ def test_the_pilot_hands_its_parts_only_the_center_frame_speed_and_time_and_brak
     assert c.brake == 0.0 and c.throttle > 0.0  # nothing in the path: the set speed
 
 
+def _approach(arb: Arbitration, d0: float, closing_mps: float, v: float, seconds: float, t0: float = 0.0, dt: float = 0.05) -> list:
+    """Sightings of an obstacle d0 ahead closing at closing_mps for ``seconds``, then none: [(t, weight, passing)]."""
+    out, t = [], t0
+    while t < t0 + seconds + 8.0:
+        d = d0 - closing_mps * (t - t0)
+        est = ObstacleEstimate(True, d) if t <= t0 + seconds + 1e-9 else ObstacleEstimate(False)
+        out.append((round(t, 2), arb.update(est, v, t), arb.passing))
+        t += dt
+    return out
+
+
+def test_a_standing_obstacle_engages_the_avoiding_network_until_it_is_dead_reckoned_behind_the_car() -> None:
+    cfg = ArbitrationConfig(avoid_from_m=20.0, judge_s=1.0, pass_length_m=9.0, blend_s=0.5)
+    v = 4.0
+    far = Arbitration(cfg)  # farther than avoid_from_m: nothing to judge
+    assert all(w == 0.0 for _, w, _ in _approach(far, 40.0, v, v, 2.0))
+    arb = Arbitration(cfg)
+    trace = _approach(arb, 18.0, v, v, 2.0)  # sighted from 18 m for 2 s (to 10 m), then out of the camera's path
+    weight = {t: w for t, w, _ in trace}
+    passing = {t: p for t, _, p in trace}
+    assert weight[0.95] == 0.0 and passing[1.05]  # judged standing once the sightings span 1 s
+    assert weight[1.6] == pytest.approx(1.0)  # blended in over 0.5 s
+    assert arb.lead_mps is not None and abs(arb.lead_mps) < 0.1
+    # last sighting 10 m ahead at t = 2 s: 10 + 9 m to drive at 4 m/s, over at t = 6.75 s
+    assert passing[6.7] and not passing[6.8] and weight[7.3] == pytest.approx(0.0, abs=1e-9)
+    assert all(0.0 <= w <= 1.0 for _, w, _ in trace)
+
+
+def test_a_slower_car_is_followed_with_the_lane_network_and_the_next_cone_of_a_taper_only_extends_the_pass() -> None:
+    cfg = ArbitrationConfig(blend_s=0.0)
+    v = 4.0
+    lead = Arbitration(cfg)
+    trace = _approach(lead, 18.0, v - 2.0, v, 4.0)  # a car at 2 m/s: the fit says it moves
+    assert lead.lead_mps == pytest.approx(2.0, abs=0.05) and not any(p for _, _, p in trace)
+    cones = Arbitration(cfg)
+    t = 0.0
+    for _ in range(30):  # 1.5 s on the first cone, from 18 m to 12 m: engaged
+        cones.update(ObstacleEstimate(True, 18.0 - v * t), v, t)
+        t += 0.05
+    end, judged = cones.pass_end_m, cones.lead_mps
+    assert cones.passing
+    for i in range(10):  # then, swerving, the next cones come into the path farther and farther: only the pass grows
+        cones.update(ObstacleEstimate(True, 12.5 + 1.5 * i), v, t)
+        t += 0.05
+    assert cones.passing and end < cones.pass_end_m < end + 40.0 and cones.lead_mps == judged  # no new fit while passing
+    longest = cones.pass_end_m
+    cones.update(ObstacleEstimate(True, 2.0), v, t)  # a nearer sighting does not shorten the pass
+    assert cones.pass_end_m == longest
+
+
+def test_the_lane_network_drives_when_nothing_is_being_passed_and_only_the_network_with_a_share_runs() -> None:
+    avoid, lane = _FakeSteering(0.25), _FakeSteering(-0.5)
+    pilot = CameraAvoidingPilot(avoid, _FakePerception(math.inf), speed_mph=9.0, lane=lane, arbitration=ArbitrationConfig(blend_s=0.0))  # type: ignore[arg-type]
+    pilot.reset()
+    assert pilot.act(_obs(4.0, 0.0)).steering == -0.5 and avoid.seen == []
+    pilot.perception = _FakePerception(12.0)  # type: ignore[assignment]
+    steer = [pilot.act(_obs(0.0, 0.1 + 0.05 * i)).steering for i in range(30)]  # a box 12 m ahead, the car standing
+    assert steer[0] == -0.5 and steer[-1] == 0.25  # judged standing after 1 s: the avoiding network
+    for seen in (*avoid.seen, *lane.seen):
+        assert set(seen.frames) == {"center"} and seen.ground_truth is None
+
+
 def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(MissingFileError, match=PILOT_CARD):
         PilotCard.read(tmp_path / PILOT_CARD)
     write_pilot_card(tmp_path)
     card = PilotCard.read(tmp_path / PILOT_CARD)
-    assert card.steering == "steering" and card.speed == SpeedPolicyConfig()
+    assert card.steering == "steering" and card.speed == SpeedPolicyConfig() and card.lane is None
+    write_pilot_card(tmp_path, lane=True)
+    assert PilotCard.read(tmp_path / PILOT_CARD).lane == "lane"
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
+    v1 = {k: x for k, x in json.loads((tmp_path / PILOT_CARD).read_text()).items() if k not in ("lane", "arbitration")}
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v1, "format_version": 1}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).lane is None  # a version-1 folder: one network
     raw = json.loads((tmp_path / PILOT_CARD).read_text())
     for bad, match in (
         ({**raw, "format": "x"}, "'format'"),
         ({**raw, "steering": "../elsewhere"}, "'steering'"),
         ({**raw, "speed": {"gap_mm": 3}}, "gap_mm"),
         ({**raw, "speed": {"gap_m": -1}}, "gap_m"),
+        ({**raw, "lane": "/abs"}, "'lane'"),
+        ({**raw, "arbitration": {"blend": 1}}, "blend"),
+        ({**raw, "arbitration": []}, "'arbitration' must be an object"),
     ):
         (tmp_path / PILOT_CARD).write_text(json.dumps(bad))
         with pytest.raises(FileFormatError, match=match):
@@ -153,10 +226,12 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     rc = main(["agv", "train-pilot", str(tmp_path / "rec"), "--perception", str(tmp_path / "perc"), "--out", str(out),
                "--epochs", "1", "--workers", "0", "--lane-every", "2"])  # fmt: skip
     assert rc == 0 and (out / PILOT_CARD).exists() and (out / "steering" / "model.safetensors").exists()
+    assert (out / "lane" / "model.safetensors").exists() and PilotCard.read(out / PILOT_CARD).lane == "lane"
     assert json.loads((out / "perception" / "model.json").read_text())["threshold"] == 0.9
     spec = pilot_spec(out)
     assert spec.kind == "agv-camera"
     pilot = spec.build()
+    assert pilot.lane is not None  # type: ignore[attr-defined]
     sim = Simulator(2, cfg)
     r = drive(sim, pilot, laps=None, max_seconds=1.0, scenario=ScenarioConfig("lane_box", 0), progress=False)
     assert r.steps > 0
@@ -173,6 +248,15 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     assert rc == 2 and "nope" in capsys.readouterr().err
     rc = main(["agv", "record", "--out", str(tmp_path / "r"), "--scenarios", "lane_bx"])
     assert rc == 2 and "lane_box" in capsys.readouterr().err
+    from drivelab.agv import perception as P
+
+    P.save(P.ObstacleNet(), P.PerceptionCard(threshold=0.9), tmp_path / "perc")
+    base = ["agv", "train-pilot", str(tmp_path), "--perception", str(tmp_path / "perc"), "--out", str(tmp_path / "p")]
+    rc = main([*base, "--oversample-passing", "0", "--exclude-scenarios", "slow_vehicle"])
+    assert rc == 2 and "--exclude-scenarios" in capsys.readouterr().err
+    (tmp_path / "p" / "lane").mkdir(parents=True)
+    rc = main(base)  # a lane network is there already: --resume or another folder, before any training
+    assert rc == 2 and "--resume" in capsys.readouterr().err and not (tmp_path / "p" / "steering").exists()
 
 
 def test_the_threshold_is_chosen_on_validation_drives_and_refuses_held_out_ones() -> None:

@@ -36,7 +36,13 @@ def test_fields_grow_with_speed_and_the_warning_comes_before_the_stop() -> None:
         d, t = d - v * dt, t + dt
     first_warn = next(x for x, s in states if s == "warning")
     first_stop = next(x for x, s in states if s == "stop")
-    assert first_warn / v == pytest.approx(cfg.ttc_warn_s, abs=0.05)  # 2.4 s at 4 m/s: the time to collision triggers
+    # the time to collision (2.4 s) or the warning field, whichever reaches farther: at 4 m/s the field (2.6 s)
+    assert first_warn == pytest.approx(max(cfg.ttc_warn_s * v, cfg.warning_field_m(v)), abs=v * dt + 1e-6)
+    slow = WarningLogic(WarningConfig(warning_field_s=0.0))
+    d = 30.0
+    while slow.update(ObstacleEstimate(True, d), v, t) == "clear":
+        d, t = d - v * dt, t + dt
+    assert d / v == pytest.approx(cfg.ttc_warn_s, abs=0.05)  # a field short of 2.4 s: the time to collision triggers
     assert first_stop == pytest.approx(cfg.protective_field_m(v), abs=v * dt + 1e-6)
     assert first_warn > first_stop
     assert WarningLogic(cfg).update(ObstacleEstimate(False), v, 0.0) == "clear"
@@ -59,6 +65,26 @@ def test_an_obstacle_dead_ahead_is_warned_before_the_protective_field_and_one_on
     assert first.state == "warning" and first.distance_m > WarningConfig().protective_field_m(9.0 * MPH_TO_MPS)
     side = _warned(sim, Obstacle("box", 60.0, -half - 1.0))
     assert side.events == [] and side.lead_s == {} and side.false_warnings == 0
+
+
+class _BlindUpClose(GroundTruthEstimator):
+    """Ground truth, but blind within 0.5 m (a camera on an obstacle it is touching sees nothing of it)."""
+
+    def estimate(self, observation):  # noqa: ANN001, ANN201
+        e = super().estimate(observation)
+        return ObstacleEstimate(False) if e.in_path and e.distance_m < 0.5 else e
+
+
+def test_an_obstacle_hidden_beside_the_one_hit_is_not_due_but_a_later_one_never_warned_is_missed() -> None:
+    from drivelab.driving.pilots import ExpertPilot
+
+    sim = Simulator(10008, CFG)
+    lane = sim.track.lane_offset_m
+    # box 1 stands 0.3 m behind box 0: nearest only once the bumper is on box 0; box 2 is 40 m on
+    sc = Scenario("hidden", (Obstacle("box", 60.0, lane), Obstacle("box", 60.3, lane), Obstacle("box", 100.0, lane)), route_m=120.0)
+    part = WarningPart(_BlindUpClose())
+    drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=35.0, parts=[part], scenario=sc, progress=False)
+    assert 1 not in part.due and part.missed == [] and {0, 2} <= set(part.lead_s)
 
 
 def test_warning_metrics_over_a_scenario_run() -> None:

@@ -2,10 +2,13 @@
 
 A pilot folder (kind ``agv-camera``) holds
 
-- ``agv_pilot.json`` — the card: format, the two parts' sub-folders, the speed policy;
+- ``agv_pilot.json`` — the card: format, the parts' sub-folders, the speed policy, the arbitration;
 - ``steering/`` — a PilotNet model folder (``drivelab train``) cloned from the avoiding expert's
   recordings with obstacles (:func:`drivelab.agv.record.record_scenarios`): it steers around
-  what blocks the lane and back;
+  what blocks the lane (and, without ``lane/``, back);
+- ``lane/`` (optional) — a PilotNet cloned from the same recordings' lane-following rows only:
+  it drives whenever no obstacle is being passed and brings the car back to its lane center
+  after a pass (see :class:`Arbitration`);
 - ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
@@ -13,8 +16,19 @@ A pilot folder (kind ``agv-camera``) holds
   in the protective field of :class:`~drivelab.driving.agv.WarningLogic`. An obstacle the
   steering has moved away from leaves the path, and the cap lifts.
 
-Both look at the center frame only: :meth:`CameraAvoidingPilot.act` hands its parts an
-observation holding just that frame, the speed and the time, so neither can read the
+Why two steering networks: one frame cannot tell the plateau of a pass (the obstacle beside the
+car, already out of the camera's view: hold the other lane) from the start of the return (the
+obstacle behind: steer back) — both show the other lane and no obstacle, with labels 0 and
+"steer back". A network trained on both learns their average and returns slowly (19 s median
+after a pass, measured). The lane network has never seen the other lane as a place to stay, so
+it steers back; the pilot switches to it once the obstacle it saw is dead-reckoned behind the car.
+Why a slower car is followed, not passed: one frame cannot tell it from a stopped car either, so
+the avoiding network is trained without ``slow_vehicle`` rows (it swerves for any car in the
+lane), and the arbitration hands it the steering only for an obstacle whose sighted positions
+stand still; a moving one is followed by the lane network under the speed cap, as the expert does.
+
+All parts look at the center frame only: :meth:`CameraAvoidingPilot.act` hands its parts an
+observation holding just that frame, the speed and the time, so none can read the
 simulator's ground truth. Every file is JSON or safetensors; loading executes nothing.
 """
 
@@ -27,6 +41,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+import numpy as np
+
 from drivelab import _validate as v
 from drivelab.agv.perception import PerceptionEstimator
 from drivelab.cloning.pilot import ModelPilot, SteeringModel
@@ -38,9 +54,9 @@ from drivelab.sim.camera import CameraConfig
 from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
-PILOT_FORMAT_VERSION = 1
+PILOT_FORMAT_VERSION = 2  #: 2 added the optional lane network and the arbitration; version 1 folders still load
 PILOT_CARD = "agv_pilot.json"
-STEERING_DIR, PERCEPTION_DIR = "steering", "perception"
+STEERING_DIR, PERCEPTION_DIR, LANE_DIR = "steering", "perception", "lane"
 
 
 @dataclass(frozen=True)
@@ -63,16 +79,100 @@ class SpeedPolicyConfig:
         for f in ("hold_s", "kp", "ki"):
             v.non_negative(o, f, getattr(self, f))
 
-    @classmethod
-    def from_dict(cls, raw: Mapping[str, object], path: str | os.PathLike[str]) -> SpeedPolicyConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(raw) - known)
-        if unknown:
-            raise FileFormatError(path, f"field 'speed' has unknown settings {unknown}; known: {sorted(known)}")
-        try:
-            return cls(**raw)  # type: ignore[arg-type]
-        except (TypeError, ValueError) as e:
-            raise FileFormatError(path, f"field 'speed': {e}") from None
+
+def _settings(cls: type, raw: object, key: str, path: str | os.PathLike[str]):  # noqa: ANN202 - a dataclass of cls
+    if not isinstance(raw, dict):
+        raise FileFormatError(path, f"field {key!r} must be an object, got {type(raw).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise FileFormatError(path, f"field {key!r} has unknown settings {unknown}; known: {sorted(known)}")
+    try:
+        return cls(**raw)
+    except (TypeError, ValueError) as e:
+        raise FileFormatError(path, f"field {key!r}: {e}") from None
+
+
+@dataclass(frozen=True)
+class ArbitrationConfig:
+    """When the avoiding network steers and when the lane network does."""
+
+    avoid_from_m: float = 20.0  #: in-path sightings this close are fitted ...
+    judge_s: float = 1.0  #: ... for this long; a standing obstacle then hands the steering to the avoiding network ...
+    min_lead_mps: float = 0.8  #: ... (slower than this, by the fit: standing; faster: a car to follow, the lane network keeps steering)
+    pass_length_m: float = 9.0  #: ... until the car is this far beyond where it was last seen (its length + the car's)
+    blend_s: float = 0.5  #: the hand-over, either way, is a linear blend over this long
+    lead_window_s: float = 2.0  #: the fit's window
+    new_obstacle_m: float = 2.0  #: a sighting this far from the last one's position is another obstacle (the next cone)
+
+    def __post_init__(self) -> None:
+        o = "ArbitrationConfig"
+        for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m"):
+            v.positive(o, f, getattr(self, f))
+        for f in ("blend_s", "min_lead_mps"):
+            v.non_negative(o, f, getattr(self, f))
+        if self.judge_s > self.lead_window_s:
+            raise ValueError(f"ArbitrationConfig.judge_s ({self.judge_s}) must not exceed lead_window_s ({self.lead_window_s})")
+
+
+class Arbitration:
+    """The avoiding network's share of the steering, in [0, 1], from the camera's in-path sightings and odometry.
+
+    Each sighting places the obstacle on the road (odometer + estimated distance). Once sightings
+    span ``judge_s``, a straight-line fit of those positions says whether it stands: a standing
+    obstacle engages the avoiding network until the car is ``pass_length_m`` beyond it (later
+    sightings while passing — the next cone of a taper — only extend the pass: the fit is not
+    trusted once the car swerves, when farther obstacles come into the path and the nearest seems
+    to run away). A car moving faster than ``min_lead_mps`` is followed, as the expert does: the
+    lane network steers and the speed cap keeps the gap.
+    """
+
+    def __init__(self, config: ArbitrationConfig) -> None:
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        self.odometer_m = 0.0
+        self.weight = 0.0
+        self.lead_mps: float | None = None  #: the fitted speed of the obstacle being approached (None: not judged yet)
+        self.pass_end_m = -math.inf  #: the odometer reading at which the pass is over
+        self._seen: list[tuple[float, float]] = []  # (time s, position in odometer m) of the current obstacle
+        self._time_s: float | None = None
+
+    @property
+    def passing(self) -> bool:
+        return self.odometer_m < self.pass_end_m
+
+    def _fit_lead(self) -> float | None:
+        seen = self._seen
+        if len(seen) < 3 or seen[-1][0] - seen[0][0] < self.config.judge_s:
+            return None
+        t, pos = np.asarray(seen).T
+        t = t - t.mean()
+        return float((t * (pos - pos.mean())).sum() / (t * t).sum())
+
+    def update(self, estimate: ObstacleEstimate, speed_mps: float, time_s: float) -> float:
+        cfg = self.config
+        dt = 0.0 if self._time_s is None else max(time_s - self._time_s, 0.0)
+        self._time_s = time_s
+        self.odometer_m += max(speed_mps, 0.0) * dt
+        if estimate.in_path and estimate.distance_m <= cfg.avoid_from_m:
+            pos = self.odometer_m + estimate.distance_m
+            if self._seen and abs(pos - self._seen[-1][1]) > cfg.new_obstacle_m:  # another obstacle
+                self._seen = []
+            self._seen.append((time_s, pos))
+            while time_s - self._seen[0][0] > cfg.lead_window_s:
+                self._seen.pop(0)
+            if self.passing:
+                self.pass_end_m = max(self.pass_end_m, pos + cfg.pass_length_m)
+            else:
+                self.lead_mps = self._fit_lead()
+                if self.lead_mps is not None and self.lead_mps < cfg.min_lead_mps:
+                    self.pass_end_m = pos + cfg.pass_length_m
+        goal = 1.0 if self.passing else 0.0
+        step = 1.0 if cfg.blend_s == 0 else dt / cfg.blend_s
+        self.weight = min(goal, self.weight + step) if goal > self.weight else max(goal, self.weight - step)
+        return self.weight
 
 
 class SpeedPolicy:
@@ -131,6 +231,8 @@ class PilotCard:
     perception: str
     speed: SpeedPolicyConfig
     raw: dict
+    lane: str | None = None  #: the lane network's sub-folder (None: the avoiding network steers throughout)
+    arbitration: ArbitrationConfig = ArbitrationConfig()
 
     @classmethod
     def read(cls, path: str | os.PathLike[str]) -> PilotCard:
@@ -148,19 +250,28 @@ class PilotCard:
         version = raw.get("format_version")
         if not isinstance(version, int) or not 1 <= version <= PILOT_FORMAT_VERSION:
             raise FileFormatError(p, f"field 'format_version' must be an integer 1-{PILOT_FORMAT_VERSION}, got {version!r}")
-        parts = {}
-        for key, default in (("steering", STEERING_DIR), ("perception", PERCEPTION_DIR)):
+        parts: dict[str, str | None] = {}
+        for key, default in (("steering", STEERING_DIR), ("perception", PERCEPTION_DIR), ("lane", None)):
             sub = raw.get(key, default)
+            if sub is None and default is None:
+                parts[key] = None
+                continue
             if not isinstance(sub, str) or Path(sub).is_absolute() or ".." in Path(sub).parts or not sub:
                 raise FileFormatError(p, f"field {key!r} must name a sub-folder of the pilot folder, got {sub!r}")
             parts[key] = sub
-        speed = raw.get("speed", {})
-        if not isinstance(speed, dict):
-            raise FileFormatError(p, f"field 'speed' must be an object, got {type(speed).__name__}")
-        return cls(os.fspath(p), parts["steering"], parts["perception"], SpeedPolicyConfig.from_dict(speed, p), raw)
+        speed = _settings(SpeedPolicyConfig, raw.get("speed", {}), "speed", p)
+        arbitration = _settings(ArbitrationConfig, raw.get("arbitration", {}), "arbitration", p)
+        return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration)  # type: ignore[arg-type]
 
 
-def write_pilot_card(folder: str | os.PathLike[str], speed: SpeedPolicyConfig | None = None, extra: dict | None = None) -> Path:
+def write_pilot_card(
+    folder: str | os.PathLike[str],
+    speed: SpeedPolicyConfig | None = None,
+    extra: dict | None = None,
+    lane: bool = False,
+    arbitration: ArbitrationConfig | None = None,
+) -> Path:
+    """``agv_pilot.json``; ``lane``: the folder has a lane network in ``lane/``."""
     from drivelab._io import atomic_write_text
 
     doc = {
@@ -168,7 +279,9 @@ def write_pilot_card(folder: str | os.PathLike[str], speed: SpeedPolicyConfig | 
         "format_version": PILOT_FORMAT_VERSION,
         "steering": STEERING_DIR,
         "perception": PERCEPTION_DIR,
+        "lane": LANE_DIR if lane else None,
         "speed": asdict(speed or SpeedPolicyConfig()),
+        "arbitration": asdict(arbitration or ArbitrationConfig()),
         **(extra or {}),
     }
     path = Path(folder) / PILOT_CARD
@@ -181,7 +294,7 @@ def is_pilot_folder(path: Path) -> bool:
 
 
 class CameraAvoidingPilot:
-    """Cloned steering (PilotNet) + the camera warning on the speed; center camera only, no ground truth."""
+    """Cloned steering (PilotNet; with ``lane``, two of them, arbitrated) + the camera warning on the speed; center camera only."""
 
     cameras = ("center",)
 
@@ -192,8 +305,11 @@ class CameraAvoidingPilot:
         speed_mph: float = 9.0,
         config: SpeedPolicyConfig | None = None,
         name: str = "agv-camera",
+        lane: ModelPilot | None = None,
+        arbitration: ArbitrationConfig | None = None,
     ) -> None:
-        self.steering, self.perception = steering, perception
+        self.steering, self.perception, self.lane = steering, perception, lane
+        self.arbitration = Arbitration(arbitration or ArbitrationConfig())
         self.config = config or SpeedPolicyConfig()
         self.speed_mph, self.name = speed_mph, name
         self.policy = SpeedPolicy(self.config, speed_mph * MPH_TO_MPS)
@@ -206,17 +322,26 @@ class CameraAvoidingPilot:
         d = Path(folder)
         card = PilotCard.read(d / PILOT_CARD)
         steering_dir, perception_dir = d / card.steering, d / card.perception
-        for sub, what in ((steering_dir, "a PilotNet model folder"), (perception_dir, "an obstacle perception model folder")):
+        lane_dir = None if card.lane is None else d / card.lane
+        subs = [(steering_dir, "a PilotNet model folder"), (perception_dir, "an obstacle perception model folder")]
+        subs += [] if lane_dir is None else [(lane_dir, "the lane PilotNet model folder")]
+        for sub, what in subs:
             if not sub.is_dir():
                 raise MissingFileError(sub, f"missing: {d / PILOT_CARD} names it as {what}")
         steering = ModelPilot(SteeringModel(steering_dir, backend), speed_mph)
-        return cls(steering, PerceptionEstimator(perception_dir), speed_mph, card.speed, name=d.name)
+        lane = None if lane_dir is None else ModelPilot(SteeringModel(lane_dir, backend), speed_mph)
+        return cls(steering, PerceptionEstimator(perception_dir), speed_mph, card.speed, d.name, lane, card.arbitration)
 
     def check_rig(self, rig: Mapping[str, CameraConfig]) -> None:
         self.steering.check_rig(rig)
+        if self.lane is not None:
+            self.lane.check_rig(rig)
 
     def reset(self) -> None:
         self.steering.reset()
+        if self.lane is not None:
+            self.lane.reset()
+        self.arbitration.reset()
         self.perception.reset()
         self.policy.reset()
         self.logic.reset()
@@ -225,9 +350,12 @@ class CameraAvoidingPilot:
     def act(self, observation: Observation) -> Controls:
         # the parts see the center frame, the speed and the time: nothing of the simulator's ground truth
         seen = Observation(frames={"center": observation.frame("center")}, speed_mps=observation.speed_mps, time_s=observation.time_s)
-        steer = self.steering.act(seen).steering
         self.estimate = self.perception.estimate(seen)
         v_mps, t_s = seen.speed_mps, seen.time_s
+        w = 1.0 if self.lane is None else self.arbitration.update(self.estimate, v_mps, t_s)
+        steer = w * self.steering.act(seen).steering if w > 0.0 else 0.0
+        if self.lane is not None and w < 1.0:  # a network with no share is not run
+            steer += (1.0 - w) * self.lane.act(seen).steering
         self.state = self.logic.update(self.estimate, v_mps, t_s)
         self.policy.track(self.estimate, v_mps, t_s)
         throttle, brake = self.policy.controls(v_mps, stop=self.state == "stop" and math.isfinite(self.policy.distance_m))
@@ -240,7 +368,7 @@ def load_pilot(path: Path, options: PilotOptions) -> CameraAvoidingPilot:
 
 PILOT_KIND = PilotKind(
     name="agv-camera",
-    description="a camera-only avoiding pilot from drivelab agv train-pilot (agv_pilot.json + steering/ + perception/)",
+    description="a camera-only avoiding pilot from drivelab agv train-pilot (agv_pilot.json + steering/ [+ lane/] + perception/)",
     recognizes=is_pilot_folder,
     load=load_pilot,
 )

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -114,6 +114,7 @@ def split_passing(
     lane_every: int = 4,
     offset_m: float = 0.25,
     near_m: float = 15.0,
+    exclude_scenarios: Collection[str] = (),
 ) -> tuple[Path, Path, int, int]:
     """Split a recording from :func:`record_scenarios` into its passing rows and a thinned rest, as two logs.
 
@@ -121,6 +122,7 @@ def split_passing(
     ``near_m`` in a scenario where the car should pass. The rest keeps every ``lane_every``-th
     row. Both logs point at the recording's images (absolute paths) and copy its
     ``drivelab.json``; training on ``[rest, passing, passing, passing]`` oversamples passing ×3.
+    Rows of ``exclude_scenarios`` go to neither.
     Returns (passing folder, rest folder, passing rows, rest rows).
     """
     import csv
@@ -150,6 +152,8 @@ def split_passing(
         g, o = gt.get(row[0]), ob.get(row[0])
         if g is None or o is None:
             raise FileFormatError(need[1] if g is None else need[2], f"no row for {row[0]} of {need[0]}")
+        if o["scenario"] in exclude_scenarios:
+            continue
         off = abs(float(g["lateral_offset_m"])) > offset_m
         near = o["scenario"] in PASSING_SCENARIOS and o["in_path"] == "1" and float(o["distance_m"]) < near_m
         absolute = [str(base / p) if p and not Path(p).is_absolute() else p for p in row[:3]] + row[3:]

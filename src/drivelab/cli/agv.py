@@ -68,8 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr = agv.add_parser(
         "train-pilot",
         help="the camera-only avoiding pilot: PilotNet on expert-avoid recordings + a perception model for the speed",
-        description="Train PilotNet (drivelab train's pipeline) on recordings from 'drivelab agv record' into OUT/steering, copy "
-        "the perception model into OUT/perception, and write OUT/agv_pilot.json. Drive or grade it with drivelab evaluate OUT.",
+        description="Train PilotNet (drivelab train's pipeline) on recordings from 'drivelab agv record' into OUT/steering, a "
+        "second PilotNet on their lane-following rows into OUT/lane (it steers back after a pass), copy the perception model "
+        "into OUT/perception, and write OUT/agv_pilot.json. Drive or grade it with drivelab evaluate OUT.",
     )
     tr.add_argument("data", nargs="+", type=Path, help="recording folders from drivelab agv record")
     tr.add_argument("--perception", type=Path, required=True, help="a perception model folder (drivelab agv train-perception)")
@@ -88,6 +89,23 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="train on the passing rows K times and every --lane-every-th other row (default 3; 0: the recordings as they are)",
     )
     tr.add_argument("--lane-every", type=int, default=4, metavar="N", help="keep every N-th row that is not passing (default 4)")
+    tr.add_argument(
+        "--exclude-scenarios",
+        default=None,
+        metavar="NAMES",
+        help="comma-separated scenarios whose rows are not trained on (default with --oversample-passing > 0: slow_vehicle; one "
+        "frame cannot tell a slower car from a stopped one, and the expert follows the one and passes the other, so a network "
+        "trained on both half-swerves for either; the pilot tells them apart from the camera's distances over time and follows "
+        "a slower car with the lane network; '' keeps every scenario)",
+    )
+    tr.add_argument(
+        "--lane-epochs",
+        type=int,
+        default=3,
+        metavar="N",
+        help="epochs of the lane network on the rows that are not passing (default 3; 0: no lane network, the avoiding "
+        "network steers throughout)",
+    )
     tr.add_argument("--balance", type=float, default=None, metavar="KEEP", help="keep only this fraction of near-zero-steering rows")
     tr.add_argument(
         "--flip",
@@ -203,9 +221,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_train_pilot(args: argparse.Namespace) -> int:
     import shutil
+    from dataclasses import replace
 
     from drivelab.agv import perception as P
-    from drivelab.agv.pilot import PERCEPTION_DIR, STEERING_DIR, write_pilot_card
+    from drivelab.agv.pilot import LANE_DIR, PERCEPTION_DIR, STEERING_DIR, write_pilot_card
     from drivelab.cloning.train import TrainConfig, train
     from drivelab.data.augment import AugmentConfig
 
@@ -217,36 +236,63 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
         threads=args.threads,
         augment=AugmentConfig() if args.flip else AugmentConfig(flip_prob=0.0),
     )
-    data = list(args.data)
     if args.oversample_passing < 0:
         raise ValueError(f"--oversample-passing must be >= 0, got {args.oversample_passing}")
-    if args.oversample_passing:
+    if args.lane_epochs < 0:
+        raise ValueError(f"--lane-epochs must be >= 0, got {args.lane_epochs}")
+    given = args.exclude_scenarios
+    if given is None:
+        given = "slow_vehicle" if args.oversample_passing else ""
+    exclude = _scenarios(given) if given else []
+    if exclude and not args.oversample_passing:
+        raise ValueError("--exclude-scenarios works on the split of --oversample-passing K > 0; with K = 0 leave it out")
+    if args.lane_epochs and (out / LANE_DIR).exists() and not args.resume:
+        raise FileExistsError(f"{out / LANE_DIR} exists: give --resume to continue it, or another --out")
+    data, rests = list(args.data), []
+    if args.oversample_passing or args.lane_epochs:
         from drivelab.agv.record import split_passing
 
-        data = []
+        data = [] if args.oversample_passing else data
         for i, rec in enumerate(args.data):
-            passing, rest, n_pass, n_rest = split_passing(rec, out / "data" / str(i), lane_every=args.lane_every)
-            print(f"{rec}: {n_pass} passing rows (x{args.oversample_passing}), {n_rest} others (every {args.lane_every}th)")
-            data += ([rest] if n_rest else []) + ([passing] * args.oversample_passing if n_pass else [])
+            split = split_passing(rec, out / "data" / str(i), lane_every=args.lane_every, exclude_scenarios=exclude)
+            passing, rest, n_pass, n_rest = split
+            rests += [rest] if n_rest else []
+            if args.oversample_passing:
+                print(f"{rec}: {n_pass} passing rows (x{args.oversample_passing}), {n_rest} others (every {args.lane_every}th)")
+                data += ([rest] if n_rest else []) + ([passing] * args.oversample_passing if n_pass else [])
+    if not data:
+        raise ValueError(f"no rows left to train on in {', '.join(map(str, args.data))} (scenarios excluded: {exclude or 'none'})")
+    if args.lane_epochs and not rests:
+        print(f"no lane-following rows in {', '.join(map(str, args.data))}: no lane network; the avoiding network steers throughout")
     res = train(data, out / STEERING_DIR, cfg, resume=args.resume)
+    lane = None
+    if args.lane_epochs and rests:
+        lane = train(rests, out / LANE_DIR, replace(cfg, epochs=args.lane_epochs), resume=args.resume)
     dst = out / PERCEPTION_DIR
     tmp = out / f".{PERCEPTION_DIR}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(args.perception, tmp)
     shutil.rmtree(dst, ignore_errors=True)
     tmp.rename(dst)
+    if lane is None:
+        shutil.rmtree(out / LANE_DIR, ignore_errors=True)  # a card without a lane network: no stale one beside it
     write_pilot_card(
         out,
+        lane=lane is not None,
         extra={
             "data": [str(p) for p in args.data],
             "oversample_passing": args.oversample_passing,
             "lane_every": args.lane_every,
+            "exclude_scenarios": exclude,
+            "lane_epochs": args.lane_epochs if lane is not None else 0,
             "flip": args.flip,
             "perception_source": str(args.perception),
         },
     )
+    lane_note = "" if lane is None else f", the lane network {lane.epochs_done} epochs (val mse {min(lane.val_mse):.5f})"
     print(
-        f"trained the steering {res.epochs_done} epochs (best {res.best_epoch}, val mse {min(res.val_mse):.5f}); "
-        f"wrote {out}/agv_pilot.json, {STEERING_DIR}/, {PERCEPTION_DIR}/ — grade it with drivelab evaluate {out} --scenario all"
+        f"trained the steering {res.epochs_done} epochs (best {res.best_epoch}, val mse {min(res.val_mse):.5f}){lane_note}; "
+        f"wrote {out}/agv_pilot.json, {STEERING_DIR}/, {'lane/, ' if lane else ''}{PERCEPTION_DIR}/ — grade it with "
+        f"drivelab evaluate {out} --scenario all"
     )
     return 0

@@ -99,7 +99,9 @@ class WarningConfig:
     """The two stages: a warning (time to collision or the warning field) and a protective stop (the protective field)."""
 
     ttc_warn_s: float = 2.4  #: warn when the time to collision drops below this (NHTSA's pass line is 2.1 s)
-    warning_field_s: float = 1.0  #: the warning field reaches this many seconds of driving beyond the protective field ...
+    #: the warning field reaches this many seconds of driving beyond the protective field (1.5 s: at 9 mph the field
+    #: warns at 2.6 s, a margin for a camera's range error — up to 1.5 m too far at 8-10 m, measured — over NHTSA's 2.1 s) ...
+    warning_field_s: float = 1.5
     warning_field_margin_m: float = 1.0  #: ... plus this
     reaction_s: float = 0.3  #: detection + response time in the protective field (a scanner's response time)
     braking_mps2: float = 4.0  #: the deceleration the protective field assumes
@@ -179,7 +181,7 @@ class WarningPart(BasePart):
     """Runs an estimator and the warning logic each step; scores the warnings against the ground truth.
 
     ``state`` is the current warning state (the dashboard reads it). An obstacle counts as *due*
-    once it stands on the lane ahead within the warning range (``due_m`` or 2.4 s of driving);
+    once it is the nearest on the lane ahead within 2.4 s of driving (5 m when slow) and the bumper has not reached it;
     its lead time is the ground-truth time to collision at its first warning. A warning with no
     in-path obstacle within ``false_m`` ahead is a false warning.
     """
@@ -216,7 +218,9 @@ class WarningPart(BasePart):
         sc = step.sim.scenario
         truth = nearest_in_path(step.sim.track, sc, gt, step.sim.config.vehicle, max_distance_m=self.false_m) if sc.obstacles else None
         ttc = truth.distance_m / gt.speed_mps if truth is not None and gt.speed_mps > 0.1 else math.inf
-        if truth is not None and truth.speed_mps == 0.0 and truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
+        if truth is not None and truth.speed_mps == 0.0 and 0.0 <= truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
+            # due while still ahead: one that is nearest only once the bumper is past its near edge stood beside the one
+            # just hit (a car beside a car, the last cone of a taper), hidden by it, and the car is already on it
             self.due.add(truth.index)
         if prev == "clear" and self.state != "clear":
             # a warning episode starts: it covers every obstacle on the lane ahead (a group of cones is warned once)
