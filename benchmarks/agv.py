@@ -58,11 +58,7 @@ def merged(paths: list[Path]) -> list[ScenarioEvaluation]:
 def _shard(
     pilots: list[str], tracks: list[int], names: list[str], seeds: list[int], scenery: bool, model: str | None, progress: bool = False
 ) -> list[ScenarioEvaluation]:
-    """One worker's tracks (pilots are built in the worker: a model does not cross processes)."""
-    if not progress:  # a worker beside others: one torch thread each, not one per core each
-        import torch
-
-        torch.set_num_threads(1)
+    """Some tracks in this process (pilots are built where they drive: a model does not cross processes)."""
     estimator = None
     if model is not None:
         from drivelab.agv.perception import PerceptionEstimator
@@ -72,7 +68,14 @@ def _shard(
     return evaluate_scenarios([pilot_spec(p) for p in pilots], tracks, names, seeds, cfg, estimator=estimator, progress=progress)
 
 
-def run_sharded(args: argparse.Namespace, names: list[str]) -> list[ScenarioEvaluation]:
+def _one_thread() -> None:
+    """A worker beside others: one torch thread each, not one per core each."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_sharded(args: argparse.Namespace, names: list[str], model: str | None) -> list[ScenarioEvaluation]:
     """The tracks split over ``--jobs`` processes, the runs put back in track order per pilot."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -80,10 +83,9 @@ def run_sharded(args: argparse.Namespace, names: list[str]) -> list[ScenarioEval
     from tqdm import tqdm
 
     jobs = min(args.jobs, len(args.tracks))
-    model = None if args.warning_model is None else str(args.warning_model)
     ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
     out: dict[str, ScenarioEvaluation] = {}
-    with ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_one_thread) as pool:
         futures = [pool.submit(_shard, args.pilots, [t], names, args.seeds, not args.no_scenery, model) for t in args.tracks]
         try:
             results = [f.result() for f in tqdm(futures, unit="track", desc=f"scenarios ({jobs} processes)")]
@@ -123,7 +125,7 @@ def main() -> None:
     t0 = time.monotonic()
     model = None if args.warning_model is None else str(args.warning_model)
     if args.jobs > 1:
-        evals = run_sharded(args, names)
+        evals = run_sharded(args, names, model)
     else:
         evals = _shard(args.pilots, args.tracks, names, args.seeds, not args.no_scenery, model, progress=True)
     wall = time.monotonic() - t0

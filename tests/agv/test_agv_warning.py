@@ -75,6 +75,11 @@ class _BlindUpClose(GroundTruthEstimator):
         return ObstacleEstimate(False) if e.in_path and e.distance_m < 0.5 else e
 
 
+class _Blind(GroundTruthEstimator):
+    def estimate(self, observation):  # noqa: ANN001, ANN201
+        return ObstacleEstimate(False)
+
+
 def test_an_obstacle_hidden_beside_the_one_hit_is_not_due_but_a_later_one_never_warned_is_missed() -> None:
     from drivelab.driving.pilots import ExpertPilot
 
@@ -85,6 +90,9 @@ def test_an_obstacle_hidden_beside_the_one_hit_is_not_due_but_a_later_one_never_
     part = WarningPart(_BlindUpClose())
     drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=35.0, parts=[part], scenario=sc, progress=False)
     assert 1 not in part.due and part.missed == [] and {0, 2} <= set(part.lead_s)
+    blind = WarningPart(_Blind())  # never warns: the two boxes that stand ahead are missed, the hidden one is not due
+    drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=35.0, parts=[blind], scenario=sc, progress=False)
+    assert blind.missed == [0, 2] and blind.lead_s == {}
 
 
 def test_warning_metrics_over_a_scenario_run() -> None:

@@ -254,8 +254,7 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
 
         data = [] if args.oversample_passing else data
         for i, rec in enumerate(args.data):
-            split = split_passing(rec, out / "data" / str(i), lane_every=args.lane_every, exclude_scenarios=exclude)
-            passing, rest, n_pass, n_rest = split
+            passing, rest, n_pass, n_rest = split_passing(rec, out / "data" / str(i), lane_every=args.lane_every, exclude_scenarios=exclude)
             rests += [rest] if n_rest else []
             if args.oversample_passing:
                 print(f"{rec}: {n_pass} passing rows (x{args.oversample_passing}), {n_rest} others (every {args.lane_every}th)")
