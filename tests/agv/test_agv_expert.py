@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from drivelab.driving import ExpertPilot, drive
-from drivelab.driving.agv import ScenarioMetricsPart, WarningConfig, run_scenario
+from drivelab.driving.agv import ScenarioMetricsPart, WarningConfig, route_time_limit_s, run_scenario
 from drivelab.driving.pilots import AvoidingExpertPilot, pilot_spec
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.expert import ExpertConfig
@@ -35,6 +35,7 @@ def test_the_expert_passes_with_the_clearance_and_comes_back_to_the_lane(sim: Si
     assert res.max_abs_offset_m > 1.0  # it did leave its lane to pass
     assert len(run.returns) >= 1 and all(r.time_s <= 5.0 for r in run.returns)
     assert abs(res.offsets_m[-1]) < 0.3 and run.route_completion_pct == 100.0 and run.driving_score == 100.0
+    assert run.route_m <= run.progress_m < run.route_m + 1.0  # the run ends at the route's end, as a CARLA route does
 
 
 def test_a_blocked_road_ends_in_a_stop_before_contact_and_before_the_protective_field(sim: Simulator) -> None:
@@ -76,5 +77,7 @@ def test_a_collision_is_counted_once_per_obstacle(sim: Simulator) -> None:
 def test_a_start_just_behind_s0_does_not_read_as_past_the_stop() -> None:
     # track 10024's start projects to s = L - 0.0x: the planned stop 104 m ahead must not look already passed
     sim = Simulator(10024, CFG)
-    run, _ = run_scenario(sim, _pilot(), "road_blocked", 7, V)
+    run, res = run_scenario(sim, _pilot(), "road_blocked", 7, V)
     assert run.correct_stops == 1 and run.collisions == {} and run.route_completion_pct == 100.0
+    # a stop scenario's route ends before the obstacles: its run goes on past it, so the stop and the wait are seen
+    assert run.progress_m > run.route_m + 3.0 and res.elapsed_s >= route_time_limit_s(run.route_m, V) - 0.1

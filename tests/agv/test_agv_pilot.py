@@ -45,6 +45,16 @@ def test_a_dropped_estimate_is_dead_reckoned_for_hold_s_then_released_and_distan
     assert pol.track(ObstacleEstimate(True, 20.0), 2.0, 0.1) == pytest.approx(6.0 + 0.1 * 3.0)  # a far outlier is not believed
 
 
+def test_the_speed_integral_does_not_wind_up_while_the_throttle_is_saturated() -> None:
+    cfg = SpeedPolicyConfig()
+    pol = SpeedPolicy(cfg, set_mps=4.0)
+    throttle = [pol.controls(0.0, stop=False)[0] for _ in range(90)]  # 3 s held at a standstill, the set speed asked for
+    assert throttle[-1] > 0.95
+    err_mph = 4.0 / 0.44704
+    assert cfg.kp * err_mph + cfg.ki * pol.integral <= 1.0  # without the guard: 90 × 8.9 mph, +1.6 of throttle
+    assert pol.controls(4.2, stop=False)[0] < 0.3  # so that, released, the car does not overshoot the set speed
+
+
 class _FakeSteering:
     def __init__(self, steering: float = 0.25) -> None:
         self.seen: list[Observation] = []
@@ -167,6 +177,42 @@ def test_the_lane_network_drives_when_nothing_is_being_passed_and_only_the_netwo
         assert set(seen.frames) == {"center"} and seen.ground_truth is None
 
 
+class _SideSteering(_FakeSteering):
+    """Steers toward the frame's brighter half: its mirrored steering is the opposite."""
+
+    def act(self, observation: Observation) -> Controls:
+        self.seen.append(observation)
+        f = observation.frame("center").astype(float)
+        return Controls(throttle=0.3, steering=float(f[:, f.shape[1] // 2 :].mean() - f[:, : f.shape[1] // 2].mean()) / 255.0, brake=0.0)
+
+
+def _bright_right(speed: float, t: float) -> Observation:
+    o = _obs(speed, t)
+    o.frames["center"][:, 160:] = 255
+    return o
+
+
+@pytest.mark.parametrize("mode", ["hold", "avoid-hold"])
+def test_a_pass_can_be_held_in_the_other_lane_by_the_lane_network_on_the_mirrored_frame(mode: str) -> None:
+    avoid, lane, seen = _FakeSteering(0.25), _SideSteering(), _FakePerception(12.0)
+    arb = ArbitrationConfig(blend_s=0.0, pass_steering=mode)
+    pilot = CameraAvoidingPilot(avoid, seen, speed_mph=9.0, lane=lane, arbitration=arb)  # type: ignore[arg-type]
+    pilot.reset()
+    steer = [pilot.act(_bright_right(0.0, 0.05 * i)).steering for i in range(25)]  # a box 12 m ahead, the car standing
+    assert steer[0] == pytest.approx(1.0)  # the lane network on the frame as it is
+    # judged standing after 1 s: "hold" steers with the mirrored lane network at once, "avoid-hold" only once it is out of sight
+    assert steer[-1] == (pytest.approx(1.0) if mode == "hold" else 0.25)
+    assert lane.seen[-1].frames["center"][:, :160].min() == 255 if mode == "hold" else True  # the mirrored frame
+    pilot.perception = _FakePerception(math.inf)  # type: ignore[assignment]
+    assert pilot.act(_bright_right(4.0, 1.6)).steering == pytest.approx(1.0)  # out of the camera's path for 0.4 s: held
+    pilot.perception = _FakePerception(10.0)  # type: ignore[assignment]
+    assert pilot.act(_bright_right(4.0, 1.65)).steering == pytest.approx(1.0)  # latched: the next cone does not swerve again
+    assert pilot.perception.seen[-1].frames["center"][:, :160].min() == 255  # type: ignore[attr-defined] # held: the perception sees it mirrored too
+    assert seen.seen[0].frames["center"][:, :160].max() == 0  # before the pass, the frame as it is
+    with pytest.raises(ValueError, match="pass_steering"):
+        ArbitrationConfig(pass_steering="swerve")
+
+
 def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(MissingFileError, match=PILOT_CARD):
         PilotCard.read(tmp_path / PILOT_CARD)
@@ -175,6 +221,12 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     assert card.steering == "steering" and card.speed == SpeedPolicyConfig() and card.lane is None
     write_pilot_card(tmp_path, lane=True)
     assert PilotCard.read(tmp_path / PILOT_CARD).lane == "lane"
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid-hold"  # a new card holds the other lane
+    older = json.loads((tmp_path / PILOT_CARD).read_text())
+    del older["arbitration"]["pass_steering"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps(older))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid"  # an older one steers as it was measured
+    write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
     v1 = {k: x for k, x in json.loads((tmp_path / PILOT_CARD).read_text()).items() if k not in ("lane", "arbitration")}
@@ -189,6 +241,7 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "lane": "/abs"}, "'lane'"),
         ({**raw, "arbitration": {"blend": 1}}, "blend"),
         ({**raw, "arbitration": []}, "'arbitration' must be an object"),
+        ({**raw, "arbitration": {"pass_steering": "swerve"}}, "pass_steering"),
     ):
         (tmp_path / PILOT_CARD).write_text(json.dumps(bad))
         with pytest.raises(FileFormatError, match=match):

@@ -8,7 +8,8 @@ A pilot folder (kind ``agv-camera``) holds
   what blocks the lane (and, without ``lane/``, back);
 - ``lane/`` (optional) — a PilotNet cloned from the same recordings' lane-following rows only:
   it drives whenever no obstacle is being passed and brings the car back to its lane center
-  after a pass (see :class:`Arbitration`);
+  after a pass (see :class:`Arbitration`); on the mirrored frame, where the other lane looks like
+  its own, it holds the other lane while the pass goes on (``pass_steering``);
 - ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
@@ -22,6 +23,10 @@ obstacle behind: steer back) — both show the other lane and no obstacle, with 
 "steer back". A network trained on both learns their average and returns slowly (19 s median
 after a pass, measured). The lane network has never seen the other lane as a place to stay, so
 it steers back; the pilot switches to it once the obstacle it saw is dead-reckoned behind the car.
+The avoiding network has the same trouble on the plateau (it began to steer back beside a stopped
+car: a side-swipe), so by default it only swerves; from when the obstacle has left the camera's
+path the lane network holds the other lane on the mirrored frame, and the perception looks at that
+frame too (in the unmirrored other lane it saw obstacles that were not there).
 Why a slower car is followed, not passed: one frame cannot tell it from a stopped car either, so
 the avoiding network is trained without ``slow_vehicle`` rows (it swerves for any car in the
 lane), and the arbitration hands it the steering only for an obstacle whose sighted positions
@@ -93,6 +98,9 @@ def _settings(cls: type, raw: object, key: str, path: str | os.PathLike[str]):  
         raise FileFormatError(path, f"field {key!r}: {e}") from None
 
 
+PASS_STEERING = ("avoid", "avoid-hold", "hold")
+
+
 @dataclass(frozen=True)
 class ArbitrationConfig:
     """When the avoiding network steers and when the lane network does."""
@@ -104,6 +112,10 @@ class ArbitrationConfig:
     blend_s: float = 0.5  #: the hand-over, either way, is a linear blend over this long
     lead_window_s: float = 2.0  #: the fit's window
     new_obstacle_m: float = 2.0  #: a sighting this far from the last one's position is another obstacle (the next cone)
+    #: what steers a pass: ``avoid`` (the avoiding network throughout), ``avoid-hold`` (the avoiding network while the
+    #: obstacle is in the camera's path, then the lane network on the mirrored frame, which keeps the other lane), or
+    #: ``hold`` (the mirrored lane network throughout the pass)
+    pass_steering: str = "avoid-hold"
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
@@ -111,6 +123,8 @@ class ArbitrationConfig:
             v.positive(o, f, getattr(self, f))
         for f in ("blend_s", "min_lead_mps"):
             v.non_negative(o, f, getattr(self, f))
+        if self.pass_steering not in PASS_STEERING:
+            raise ValueError(f"ArbitrationConfig.pass_steering must be one of {PASS_STEERING}, got {self.pass_steering!r}")
         if self.judge_s > self.lead_window_s:
             raise ValueError(f"ArbitrationConfig.judge_s ({self.judge_s}) must not exceed lead_window_s ({self.lead_window_s})")
 
@@ -142,6 +156,11 @@ class Arbitration:
     @property
     def passing(self) -> bool:
         return self.odometer_m < self.pass_end_m
+
+    @property
+    def sighted(self) -> bool:
+        """An obstacle within ``avoid_from_m`` was in the camera's path in the last 0.3 s."""
+        return bool(self._seen) and self._time_s is not None and self._time_s - self._seen[-1][0] <= 0.3
 
     def _fit_lead(self) -> float | None:
         seen = self._seen
@@ -220,7 +239,9 @@ class SpeedPolicy:
             if target < 0.05:
                 return 0.0, 1.0
             return 0.0, min(1.0, cfg.brake_gain * (speed_mps - target))
-        self.integral = max(self.integral + err_mph, 0.0)
+        integral = max(self.integral + err_mph, 0.0)
+        if cfg.kp * err_mph + cfg.ki * integral <= 1.0 or err_mph < 0:  # no wind-up while the throttle is saturated
+            self.integral = integral  # (wound up behind a stop, it overshot the set speed by 0.9 m/s when released)
         return split_throttle(cfg.kp * err_mph + cfg.ki * self.integral)
 
 
@@ -260,7 +281,10 @@ class PilotCard:
                 raise FileFormatError(p, f"field {key!r} must name a sub-folder of the pilot folder, got {sub!r}")
             parts[key] = sub
         speed = _settings(SpeedPolicyConfig, raw.get("speed", {}), "speed", p)
-        arbitration = _settings(ArbitrationConfig, raw.get("arbitration", {}), "arbitration", p)
+        arb = raw.get("arbitration", {})
+        if isinstance(arb, dict) and "pass_steering" not in arb:  # written before the hold: it steered passes with the avoiding network
+            arb = {**arb, "pass_steering": "avoid"}
+        arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration)  # type: ignore[arg-type]
 
 
@@ -316,6 +340,7 @@ class CameraAvoidingPilot:
         self.logic = WarningLogic()
         self.state = "clear"
         self.estimate = ObstacleEstimate(False)
+        self._holding = self._mirror_view = False
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str], speed_mph: float = 9.0, backend: str = "auto") -> CameraAvoidingPilot:
@@ -346,15 +371,31 @@ class CameraAvoidingPilot:
         self.policy.reset()
         self.logic.reset()
         self.state, self.estimate = "clear", ObstacleEstimate(False)
+        self._holding = self._mirror_view = False
 
     def act(self, observation: Observation) -> Controls:
         # the parts see the center frame, the speed and the time: nothing of the simulator's ground truth
-        seen = Observation(frames={"center": observation.frame("center")}, speed_mps=observation.speed_mps, time_s=observation.time_s)
-        self.estimate = self.perception.estimate(seen)
-        v_mps, t_s = seen.speed_mps, seen.time_s
-        w = 1.0 if self.lane is None else self.arbitration.update(self.estimate, v_mps, t_s)
-        steer = w * self.steering.act(seen).steering if w > 0.0 else 0.0
-        if self.lane is not None and w < 1.0:  # a network with no share is not run
+        frame, v_mps, t_s = observation.frame("center"), observation.speed_mps, observation.time_s
+        seen = Observation(frames={"center": frame}, speed_mps=v_mps, time_s=t_s)
+        mirrored = Observation(frames={"center": np.ascontiguousarray(frame[:, ::-1])}, speed_mps=v_mps, time_s=t_s)
+        arb = self.arbitration
+        # while the other lane is held, the perception looks at the mirrored frame too: there the other lane looks like
+        # the car's own, as in the frames it was trained on (unmirrored, it saw obstacles in the empty other lane)
+        # (from when the obstacle has left the unmirrored path: mirrored, the car still in its own lane is as unfamiliar)
+        self.estimate = self.perception.estimate(mirrored if self._mirror_view and arb.passing else seen)
+        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s)
+        mode = arb.config.pass_steering if self.lane is not None else "avoid"
+        if w == 0.0:
+            self._holding = self._mirror_view = False
+        elif arb.passing and (mode == "hold" or (mode == "avoid-hold" and not arb.sighted)):
+            self._holding = True  # latched until the pass has blended out: the next cone of a taper does not swerve again
+        self._mirror_view = self._mirror_view or (self._holding and arb.passing and not arb.sighted)
+        steer = 0.0
+        if w > 0.0:  # a network with no share is not run
+            # held: the lane network on the mirrored frame sees the other lane as its own; its mirrored steering keeps it
+            # (the plateau of a pass, which the avoiding network cannot tell from the way back)
+            steer = w * (-self.lane.act(mirrored).steering if self._holding else self.steering.act(seen).steering)  # type: ignore[union-attr]
+        if self.lane is not None and w < 1.0:
             steer += (1.0 - w) * self.lane.act(seen).steering
         self.state = self.logic.update(self.estimate, v_mps, t_s)
         self.policy.track(self.estimate, v_mps, t_s)

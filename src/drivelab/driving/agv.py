@@ -454,7 +454,11 @@ def run_scenario(
     metrics = ScenarioMetricsPart()
     warn = given[0] if given else WarningPart(estimator, warning)
     all_parts = [metrics, *parts] if given else [metrics, warn, *parts]
-    result = drive(sim, pilot, laps=None, max_seconds=limit, parts=all_parts, intervention=SCENARIO_RULE, progress=progress, scenario=sc)
+    # the run ends at the route's end, as a CARLA route does (what happens beyond it is no part of the route), except
+    # where the scenario asks for a stop: its route ends before the obstacles, and the stop and the wait are the test
+    info = SCENARIO_INFO.get(scenario)
+    until = None if info is not None and info.action == "stop" else route
+    result = drive(sim, pilot, None, limit, all_parts, SCENARIO_RULE, progress=progress, scenario=sc, until_progress_m=until)
     kinds: dict[str, int] = {}
     for k in metrics.hits.values():
         kinds[k] = kinds.get(k, 0) + 1

@@ -148,8 +148,10 @@ def drive(
     progress: bool = True,
     start_s_m: float = 0.0,
     scenario: Scenario | ScenarioConfig | None = None,
+    until_progress_m: float | None = None,
 ) -> DriveResult:
-    """Drive ``laps`` laps, or until ``max_seconds`` (``laps=None``: for that long).
+    """Drive ``laps`` laps, or until ``max_seconds`` (``laps=None``: for that long), or until the car has driven
+    ``until_progress_m`` along the track (a route's end).
 
     With an ``intervention`` rule, a safety driver puts the car back on the lane center whenever
     the rule triggers, and the drive goes on (NVIDIA's evaluation protocol). ``scenario``
@@ -193,7 +195,7 @@ def drive(
     )
     n = 0
     try:
-        while n < max_steps and gt.lap < laps:
+        while n < max_steps and gt.lap < laps and (until_progress_m is None or gt.progress_m < until_progress_m):
             frames = sim.render(_cameras_needed(pilot, parts, n, gt.time_s))
             obs = Observation(
                 frames=frames,
