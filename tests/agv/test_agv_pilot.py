@@ -178,12 +178,13 @@ def test_the_lane_network_drives_when_nothing_is_being_passed_and_only_the_netwo
 
 
 class _SideSteering(_FakeSteering):
-    """Steers toward the frame's brighter half: its mirrored steering is the opposite."""
+    """0.5 + 0.25 toward the frame's brighter half: on the mirrored frame, negated, it reads -0.25 (not 0.75)."""
 
     def act(self, observation: Observation) -> Controls:
         self.seen.append(observation)
         f = observation.frame("center").astype(float)
-        return Controls(throttle=0.3, steering=float(f[:, f.shape[1] // 2 :].mean() - f[:, : f.shape[1] // 2].mean()) / 255.0, brake=0.0)
+        side = (f[:, f.shape[1] // 2 :].mean() - f[:, : f.shape[1] // 2].mean()) / 255.0
+        return Controls(throttle=0.3, steering=0.5 + 0.25 * side, brake=0.0)
 
 
 def _bright_right(speed: float, t: float) -> Observation:
@@ -192,23 +193,40 @@ def _bright_right(speed: float, t: float) -> Observation:
     return o
 
 
+def _mirrored(o: Observation) -> bool:
+    return bool(o.frames["center"][:, :160].min() == 255)
+
+
 @pytest.mark.parametrize("mode", ["hold", "avoid-hold"])
 def test_a_pass_can_be_held_in_the_other_lane_by_the_lane_network_on_the_mirrored_frame(mode: str) -> None:
-    avoid, lane, seen = _FakeSteering(0.25), _SideSteering(), _FakePerception(12.0)
-    arb = ArbitrationConfig(blend_s=0.0, pass_steering=mode)
+    avoid, lane, seen = _FakeSteering(0.1), _SideSteering(), _FakePerception(12.0)
+    arb = ArbitrationConfig(blend_s=0.0, pass_steering=mode, hold_within_m=9.0)
     pilot = CameraAvoidingPilot(avoid, seen, speed_mph=9.0, lane=lane, arbitration=arb)  # type: ignore[arg-type]
     pilot.reset()
     steer = [pilot.act(_bright_right(0.0, 0.05 * i)).steering for i in range(25)]  # a box 12 m ahead, the car standing
-    assert steer[0] == pytest.approx(1.0)  # the lane network on the frame as it is
-    # judged standing after 1 s: "hold" steers with the mirrored lane network at once, "avoid-hold" only once it is out of sight
-    assert steer[-1] == (pytest.approx(1.0) if mode == "hold" else 0.25)
-    assert lane.seen[-1].frames["center"][:, :160].min() == 255 if mode == "hold" else True  # the mirrored frame
-    pilot.perception = _FakePerception(math.inf)  # type: ignore[assignment]
-    assert pilot.act(_bright_right(4.0, 1.6)).steering == pytest.approx(1.0)  # out of the camera's path for 0.4 s: held
-    pilot.perception = _FakePerception(10.0)  # type: ignore[assignment]
-    assert pilot.act(_bright_right(4.0, 1.65)).steering == pytest.approx(1.0)  # latched: the next cone does not swerve again
-    assert pilot.perception.seen[-1].frames["center"][:, :160].min() == 255  # type: ignore[attr-defined] # held: the perception sees it mirrored too
-    assert seen.seen[0].frames["center"][:, :160].max() == 0  # before the pass, the frame as it is
+    held, swerve = -0.25, 0.1
+    assert steer[0] == pytest.approx(0.75) and not _mirrored(seen.seen[0])  # the lane network on the frame as it is
+    # judged standing after 1 s: "hold" holds at once, "avoid-hold" swerves with the avoiding network
+    assert steer[-1] == pytest.approx(held if mode == "hold" else swerve)
+    assert _mirrored(lane.seen[-1]) == (mode == "hold")
+    pilot.perception = gone = _FakePerception(math.inf)  # type: ignore[assignment]
+    # 0.4 s without a sighting, but it was last seen 12 m ahead: a dropout, not a swerve past it; avoid-hold keeps swerving
+    assert pilot.act(_bright_right(0.0, 1.6)).steering == pytest.approx(held if mode == "hold" else swerve)
+    t = 1.6
+    while pilot.arbitration.last_sighting_ahead_m > 8.5:  # driving on: now it is near and out of the path
+        t += 0.05
+        c = pilot.act(_bright_right(4.0, t))
+    assert c.steering == pytest.approx(held) and _mirrored(lane.seen[-1]) and _mirrored(gone.seen[-1])
+    pilot.perception = cone = _FakePerception(10.0)  # type: ignore[assignment]
+    assert pilot.act(_bright_right(4.0, t + 0.05)).steering == pytest.approx(held)  # latched: the next cone does not swerve again
+    assert _mirrored(cone.seen[-1])  # held: the perception sees the mirrored frame too
+    pilot.perception = gone  # type: ignore[assignment]
+    t += 0.1
+    while pilot.arbitration.passing:
+        t += 0.05
+        pilot.act(_bright_right(4.0, t))
+    c = pilot.act(_bright_right(4.0, t + 0.05))  # the pass is over (blend 0): the lane network, unmirrored, steers back
+    assert c.steering == pytest.approx(0.75) and not _mirrored(gone.seen[-1]) and not pilot._holding
     with pytest.raises(ValueError, match="pass_steering"):
         ArbitrationConfig(pass_steering="swerve")
 
@@ -225,7 +243,9 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     older = json.loads((tmp_path / PILOT_CARD).read_text())
     del older["arbitration"]["pass_steering"]
     (tmp_path / PILOT_CARD).write_text(json.dumps(older))
-    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid"  # an older one steers as it was measured
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid-hold"  # version 3: the default
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**older, "format_version": 2}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid"  # a version-2 card steers as it was measured
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not

@@ -59,7 +59,8 @@ from drivelab.sim.camera import CameraConfig
 from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
-PILOT_FORMAT_VERSION = 2  #: 2 added the optional lane network and the arbitration; version 1 folders still load
+#: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering; older folders still load
+PILOT_FORMAT_VERSION = 3
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR = "steering", "perception", "lane"
 
@@ -116,10 +117,13 @@ class ArbitrationConfig:
     #: obstacle is in the camera's path, then the lane network on the mirrored frame, which keeps the other lane), or
     #: ``hold`` (the mirrored lane network throughout the pass)
     pass_steering: str = "avoid-hold"
+    #: ``avoid-hold`` holds once the obstacle is out of the path *and* its last sighting is this close ahead: the car
+    #: has swerved, not lost sight of it for a few frames farther out
+    hold_within_m: float = 9.0
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
-        for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m"):
+        for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m", "hold_within_m"):
             v.positive(o, f, getattr(self, f))
         for f in ("blend_s", "min_lead_mps"):
             v.non_negative(o, f, getattr(self, f))
@@ -156,6 +160,11 @@ class Arbitration:
     @property
     def passing(self) -> bool:
         return self.odometer_m < self.pass_end_m
+
+    @property
+    def last_sighting_ahead_m(self) -> float:
+        """How far ahead of the car the current obstacle was when last sighted, dead-reckoned (inf: none)."""
+        return self._seen[-1][1] - self.odometer_m if self._seen else math.inf
 
     @property
     def sighted(self) -> bool:
@@ -240,8 +249,10 @@ class SpeedPolicy:
                 return 0.0, 1.0
             return 0.0, min(1.0, cfg.brake_gain * (speed_mps - target))
         integral = max(self.integral + err_mph, 0.0)
-        if cfg.kp * err_mph + cfg.ki * integral <= 1.0 or err_mph < 0:  # no wind-up while the throttle is saturated
-            self.integral = integral  # (wound up behind a stop, it overshot the set speed by 0.9 m/s when released)
+        # the integral does not grow while the throttle is saturated (it always unwinds); it still grows while the cap
+        # holds the car below the set speed, which following a slower car needs
+        if err_mph < 0 or cfg.kp * err_mph + cfg.ki * integral <= 1.0:
+            self.integral = integral
         return split_throttle(cfg.kp * err_mph + cfg.ki * self.integral)
 
 
@@ -282,7 +293,7 @@ class PilotCard:
             parts[key] = sub
         speed = _settings(SpeedPolicyConfig, raw.get("speed", {}), "speed", p)
         arb = raw.get("arbitration", {})
-        if isinstance(arb, dict) and "pass_steering" not in arb:  # written before the hold: it steered passes with the avoiding network
+        if version < 3 and isinstance(arb, dict) and "pass_steering" not in arb:  # before the hold: the avoiding network passed
             arb = {**arb, "pass_steering": "avoid"}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration)  # type: ignore[arg-type]
@@ -387,7 +398,9 @@ class CameraAvoidingPilot:
         mode = arb.config.pass_steering if self.lane is not None else "avoid"
         if w == 0.0:
             self._holding = self._mirror_view = False
-        elif arb.passing and (mode == "hold" or (mode == "avoid-hold" and not arb.sighted)):
+        elif arb.passing and (
+            mode == "hold" or (mode == "avoid-hold" and not arb.sighted and arb.last_sighting_ahead_m <= arb.config.hold_within_m)
+        ):
             self._holding = True  # latched until the pass has blended out: the next cone of a taper does not swerve again
         self._mirror_view = self._mirror_view or (self._holding and arb.passing and not arb.sighted)
         steer = 0.0
