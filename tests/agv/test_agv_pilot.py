@@ -20,7 +20,7 @@ from drivelab.agv.pilot import (
 )
 from drivelab.driving.agv import ObstacleEstimate
 from drivelab.errors import ConfigError, FileFormatError, MissingFileError
-from drivelab.types import Controls, Observation
+from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 
 def test_the_cap_stops_the_car_before_an_obstacle_that_stays_in_the_path() -> None:
@@ -50,7 +50,7 @@ def test_the_speed_integral_does_not_wind_up_while_the_throttle_is_saturated() -
     pol = SpeedPolicy(cfg, set_mps=4.0)
     throttle = [pol.controls(0.0, stop=False)[0] for _ in range(90)]  # 3 s held at a standstill, the set speed asked for
     assert throttle[-1] > 0.95
-    err_mph = 4.0 / 0.44704
+    err_mph = 4.0 / MPH_TO_MPS
     assert cfg.kp * err_mph + cfg.ki * pol.integral <= 1.0  # without the guard: 90 × 8.9 mph, +1.6 of throttle
     assert pol.controls(4.2, stop=False)[0] < 0.3  # so that, released, the car does not overshoot the set speed
 

@@ -388,12 +388,15 @@ class CameraAvoidingPilot:
         # the parts see the center frame, the speed and the time: nothing of the simulator's ground truth
         frame, v_mps, t_s = observation.frame("center"), observation.speed_mps, observation.time_s
         seen = Observation(frames={"center": frame}, speed_mps=v_mps, time_s=t_s)
-        mirrored = Observation(frames={"center": np.ascontiguousarray(frame[:, ::-1])}, speed_mps=v_mps, time_s=t_s)
         arb = self.arbitration
+
+        def mirrored() -> Observation:  # made only when a part looks at it (a frame copy per step otherwise)
+            return Observation(frames={"center": np.ascontiguousarray(frame[:, ::-1])}, speed_mps=v_mps, time_s=t_s)
+
         # while the other lane is held, the perception looks at the mirrored frame too: there the other lane looks like
         # the car's own, as in the frames it was trained on (unmirrored, it saw obstacles in the empty other lane)
         # (from when the obstacle has left the unmirrored path: mirrored, the car still in its own lane is as unfamiliar)
-        self.estimate = self.perception.estimate(mirrored if self._mirror_view and arb.passing else seen)
+        self.estimate = self.perception.estimate(mirrored() if self._mirror_view and arb.passing else seen)
         w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s)
         mode = arb.config.pass_steering if self.lane is not None else "avoid"
         if w == 0.0:
@@ -407,7 +410,7 @@ class CameraAvoidingPilot:
         if w > 0.0:  # a network with no share is not run
             # held: the lane network on the mirrored frame sees the other lane as its own; its mirrored steering keeps it
             # (the plateau of a pass, which the avoiding network cannot tell from the way back)
-            steer = w * (-self.lane.act(mirrored).steering if self._holding else self.steering.act(seen).steering)  # type: ignore[union-attr]
+            steer = w * (-self.lane.act(mirrored()).steering if self._holding else self.steering.act(seen).steering)  # type: ignore[union-attr]
         if self.lane is not None and w < 1.0:
             steer += (1.0 - w) * self.lane.act(seen).steering
         self.state = self.logic.update(self.estimate, v_mps, t_s)
