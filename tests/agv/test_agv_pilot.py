@@ -34,6 +34,17 @@ def test_the_cap_stops_the_car_before_an_obstacle_that_stays_in_the_path() -> No
     assert pol.controls(0.5, stop=False) == (0.0, 1.0)  # at the gap: hold the brake
 
 
+def test_while_swerving_round_a_standing_obstacle_the_car_creeps_on_to_the_smaller_pass_gap() -> None:
+    pol = SpeedPolicy(SpeedPolicyConfig(gap_m=3.0, pass_gap_m=1.0), set_mps=4.0)
+    pol.track(ObstacleEstimate(True, 2.5), 0.0, 0.0)  # read nearer than the gap, as at an angle
+    assert pol.controls(0.0, stop=False)[0] == 0.0 and pol.cap_mps == 0.0  # not passing: it stands
+    throttle, brake = pol.controls(0.0, stop=False, passing=True)
+    assert throttle > 0.0 and brake == 0.0 and 0.5 < pol.cap_mps < 2.0  # passing: it creeps on, so that it can steer
+    pol.track(ObstacleEstimate(True, 1.0), 0.5, 0.1)
+    assert pol.controls(0.5, stop=False, passing=True) == (0.0, 1.0)  # at the pass gap it stands too
+    assert pol.controls(0.0, stop=True, passing=True) == (0.0, 1.0)  # and the protective field always brakes
+
+
 def test_a_dropped_estimate_is_dead_reckoned_for_hold_s_then_released_and_distances_grow_no_faster_than_a_lead_drives() -> None:
     cfg = SpeedPolicyConfig(hold_s=0.5, max_opening_mps=3.0)
     pol = SpeedPolicy(cfg, set_mps=4.0)
@@ -177,6 +188,18 @@ def test_the_lane_network_drives_when_nothing_is_being_passed_and_only_the_netwo
         assert set(seen.frames) == {"center"} and seen.ground_truth is None
 
 
+def test_the_pilot_creeps_on_to_the_pass_gap_only_once_the_avoiding_network_steers_a_pass() -> None:
+    lane = _FakeSteering(-0.5)
+    pilot = CameraAvoidingPilot(
+        _FakeSteering(0.25), _FakePerception(2.5), speed_mph=9.0, lane=lane, arbitration=ArbitrationConfig(blend_s=0.0)
+    )  # type: ignore[arg-type]
+    pilot.reset()
+    first = pilot.act(_obs(0.0, 0.0))  # 2.5 m ahead, inside the 3 m gap, standing: not judged yet
+    assert first.steering == -0.5 and first.throttle == 0.0
+    later = [pilot.act(_obs(0.0, 0.05 * i)) for i in range(1, 30)]
+    assert later[-1].steering == 0.25 and later[-1].throttle > 0.0  # judged standing: it swerves and creeps on
+
+
 class _SideSteering(_FakeSteering):
     """0.5 + 0.25 toward the frame's brighter half: on the mirrored frame, negated, it reads -0.25 (not 0.75)."""
 
@@ -243,9 +266,15 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     older = json.loads((tmp_path / PILOT_CARD).read_text())
     del older["arbitration"]["pass_steering"]
     (tmp_path / PILOT_CARD).write_text(json.dumps(older))
-    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid-hold"  # version 3: the default
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid-hold"  # the current version: the default
     (tmp_path / PILOT_CARD).write_text(json.dumps({**older, "format_version": 2}))
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid"  # a version-2 card steers as it was measured
+    del older["speed"]["pass_gap_m"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**older, "format_version": 3}))
+    card = PilotCard.read(tmp_path / PILOT_CARD)
+    assert card.arbitration.pass_steering == "avoid-hold" and card.speed.pass_gap_m == card.speed.gap_m  # version 3: one gap
+    (tmp_path / PILOT_CARD).write_text(json.dumps(older))
+    assert PilotCard.read(tmp_path / PILOT_CARD).speed.pass_gap_m == SpeedPolicyConfig().pass_gap_m == 1.0
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
@@ -321,6 +350,8 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     assert rc == 2 and "nope" in capsys.readouterr().err
     rc = main(["agv", "record", "--out", str(tmp_path / "r"), "--scenarios", "lane_bx"])
     assert rc == 2 and "lane_box" in capsys.readouterr().err
+    rc = main(["agv", "record", "--out", str(tmp_path / "r"), "--pilot", str(tmp_path / "no_pilot")])
+    assert rc == 2 and "no_pilot" in capsys.readouterr().err and not (tmp_path / "r").exists()
     from drivelab.agv import perception as P
 
     P.save(P.ObstacleNet(), P.PerceptionCard(threshold=0.9), tmp_path / "perc")

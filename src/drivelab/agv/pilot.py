@@ -59,8 +59,9 @@ from drivelab.sim.camera import CameraConfig
 from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
-#: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering; older folders still load
-PILOT_FORMAT_VERSION = 3
+#: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m;
+#: older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 4
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR = "steering", "perception", "lane"
 
@@ -70,6 +71,10 @@ class SpeedPolicyConfig:
     """How the camera's obstacle estimate limits the speed."""
 
     gap_m: float = 3.0  #: stand this far (front bumper to obstacle) before an obstacle that stays in the path
+    #: ... or this far while the avoiding network swerves round a standing obstacle: swerving, the camera sees it at an
+    #: angle and reads it nearer than it is (2.2-3.3 m for 4.9-5.0 m, traced), and a car the cap stops half-way out can
+    #: no longer steer; creeping on, it gets round (the protective field still brakes fully)
+    pass_gap_m: float = 1.0
     decel_mps2: float = 2.0  #: the cap lets the car stop within the distance left at this deceleration ...
     time_gap_s: float = 1.0  #: ... and keeps this time gap to it (following a slower car)
     hold_s: float = 0.6  #: an in-path estimate that drops out is kept this long, its distance dead-reckoned
@@ -80,7 +85,7 @@ class SpeedPolicyConfig:
 
     def __post_init__(self) -> None:
         o = "SpeedPolicyConfig"
-        for f in ("gap_m", "decel_mps2", "time_gap_s", "max_opening_mps", "brake_gain"):
+        for f in ("gap_m", "pass_gap_m", "decel_mps2", "time_gap_s", "max_opening_mps", "brake_gain"):
             v.positive(o, f, getattr(self, f))
         for f in ("hold_s", "kp", "ki"):
             v.non_negative(o, f, getattr(self, f))
@@ -234,10 +239,11 @@ class SpeedPolicy:
             self.distance_m, self._seen_s = math.inf, None
         return self.distance_m
 
-    def controls(self, speed_mps: float, stop: bool) -> tuple[float, float]:
-        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully."""
+    def controls(self, speed_mps: float, stop: bool, passing: bool = False) -> tuple[float, float]:
+        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully; ``passing``: the
+        avoiding network swerves round a standing obstacle (the gap is ``pass_gap_m``)."""
         cfg = self.config
-        room = self.distance_m - cfg.gap_m
+        room = self.distance_m - (cfg.pass_gap_m if passing else cfg.gap_m)
         cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / cfg.time_gap_s))
         self.cap_mps = cap
         if stop:
@@ -291,7 +297,10 @@ class PilotCard:
             if not isinstance(sub, str) or Path(sub).is_absolute() or ".." in Path(sub).parts or not sub:
                 raise FileFormatError(p, f"field {key!r} must name a sub-folder of the pilot folder, got {sub!r}")
             parts[key] = sub
-        speed = _settings(SpeedPolicyConfig, raw.get("speed", {}), "speed", p)
+        spd = raw.get("speed", {})
+        if version < 4 and isinstance(spd, dict) and "pass_gap_m" not in spd:  # before pass_gap_m: one gap throughout
+            spd = {**spd, "pass_gap_m": spd.get("gap_m", SpeedPolicyConfig.gap_m)}
+        speed = _settings(SpeedPolicyConfig, spd, "speed", p)
         arb = raw.get("arbitration", {})
         if version < 3 and isinstance(arb, dict) and "pass_steering" not in arb:  # before the hold: the avoiding network passed
             arb = {**arb, "pass_steering": "avoid"}
@@ -415,7 +424,8 @@ class CameraAvoidingPilot:
             steer += (1.0 - w) * self.lane.act(seen).steering
         self.state = self.logic.update(self.estimate, v_mps, t_s)
         self.policy.track(self.estimate, v_mps, t_s)
-        throttle, brake = self.policy.controls(v_mps, stop=self.state == "stop" and math.isfinite(self.policy.distance_m))
+        stop = self.state == "stop" and math.isfinite(self.policy.distance_m)
+        throttle, brake = self.policy.controls(v_mps, stop, passing=arb.passing and w > 0.0)
         return Controls(throttle=throttle, steering=steer, brake=brake)
 
 

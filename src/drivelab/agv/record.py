@@ -6,6 +6,11 @@ tracks × named scenarios × scenario seeds and appends every drive to one recor
 obstacle of each row) that ``drivelab train`` reads as any other. Only training tracks
 (< 10000) and training scenario seeds (< 10000) are accepted: the held-out ones grade the pilot.
 The logged command is the expert's clean label, so steering noise makes recovery data.
+
+With ``pilot``, another pilot drives (a camera pilot from ``drivelab agv train-pilot``) and the
+avoiding expert only labels each frame with what it would do from there (DAgger: the states the
+cloned pilot gets itself into — a late or weak swerve, a stop too close behind a car — with the
+expert's way out). Training on both recordings is one DAgger iteration.
 """
 
 from __future__ import annotations
@@ -19,8 +24,8 @@ from pathlib import Path
 from drivelab.data.record import Recorder
 from drivelab.driving.agv import route_time_limit_s
 from drivelab.driving.loop import drive
-from drivelab.driving.parts import RecorderPart
-from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.driving.parts import AvoidingExpertLabelPart, RecorderPart
+from drivelab.driving.pilots import AvoidingExpertPilot, PilotSpec
 from drivelab.errors import ConfigError, FileFormatError, MissingFileError
 from drivelab.sim.camera import select_cameras
 from drivelab.sim.expert import ExpertConfig
@@ -77,8 +82,12 @@ def record_scenarios(
     sim_config: SimConfig | None = None,
     progress: bool = True,
     max_seconds: float = 75.0,
+    pilot: PilotSpec | None = None,
+    max_standing_s: float = 2.0,
 ) -> dict:
-    """Drive the avoiding expert over tracks × scenarios × seeds and append every frame to ``out_dir``. Returns a summary."""
+    """Drive the avoiding expert (or ``pilot``, labelled by it) over tracks × scenarios × seeds and append every frame to
+    ``out_dir``. A driving ``pilot`` that stands still longer than ``max_standing_s`` is not recorded until it moves
+    (stuck before an obstacle, it would repeat one frame until the time limit). Returns a summary."""
     check_training_split(tracks, seeds)
     for name in scenarios:
         scenario_info(name)  # an unknown name lists the valid ones
@@ -86,6 +95,7 @@ def record_scenarios(
     select_cameras(cfg.cameras, list(cameras))
     if fps > 1 / cfg.dt_s + 1e-9:
         cfg = replace(cfg, dt_s=1.0 / fps)
+    driver = pilot.build() if pilot is not None and pilot.kind != "expert-avoid" else None
     wall = time.perf_counter()
     rec = Recorder(out_dir, cameras=cameras, fps=fps, relative_paths=True)
     drives = 0
@@ -96,9 +106,13 @@ def record_scenarios(
             if sc.moving:  # following a slower car takes longer
                 limit = min(route_time_limit_s(route, speed_mph * MPH_TO_MPS, [o.speed_mps for o in sc.obstacles]), max_seconds)
             settings = {"scenario": name, "scenario_seed": seed, "noise_std": noise_std, "speed_mph": speed_mph, "pilot": "expert-avoid"}
-            part = RecorderPart(rec, settings)
-            pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=sim.track_seed * 7919 + seed)
-            drive(sim, pilot, laps=None, max_seconds=limit, parts=[part], scenario=sc, progress=False)
+            if driver is not None and pilot is not None:
+                settings.update(pilot=pilot.label, labels="expert-avoid", noise_std=0.0)
+                parts = [AvoidingExpertLabelPart(ExpertConfig(speed_mph=speed_mph)), RecorderPart(rec, settings, max_standing_s)]
+                drive(sim, driver, laps=None, max_seconds=limit, parts=parts, scenario=sc, progress=False)
+            else:
+                expert = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=sim.track_seed * 7919 + seed)
+                drive(sim, expert, laps=None, max_seconds=limit, parts=[RecorderPart(rec, settings)], scenario=sc, progress=False)
             drives += 1
     finally:
         rec.close()

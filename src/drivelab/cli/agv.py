@@ -30,6 +30,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--noise", type=float, default=0.05, help="steering noise of the driven expert (the label stays clean)")
     r.add_argument("--speed", type=float, default=9.0, help="set speed in mph (default 9)")
     r.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
+    r.add_argument(
+        "--pilot",
+        default="expert-avoid",
+        metavar="PILOT",
+        help="who drives (default expert-avoid); a camera pilot folder from train-pilot drives while expert-avoid labels "
+        "every frame with its own steering from there (DAgger: train-pilot on both recordings learns the way out of the "
+        "pilot's own mistakes); --noise then does nothing",
+    )
     r.set_defaults(handler=cmd_record)
 
     tp = agv.add_parser(
@@ -137,6 +145,7 @@ def _sim_config(no_scenery: bool):  # noqa: ANN202 - imports stay lazy
 
 def cmd_record(args: argparse.Namespace) -> int:
     from drivelab.agv.record import record_scenarios
+    from drivelab.driving.pilots import PilotOptions, pilot_spec
 
     res = record_scenarios(
         args.out,
@@ -147,6 +156,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         args.noise,
         args.speed,
         sim_config=_sim_config(args.no_scenery),
+        pilot=pilot_spec(args.pilot, PilotOptions(speed_mph=args.speed)),
     )
     print(f"recorded {res['drives']} drives, {res['rows']} rows into {args.out} in {res['wall_s']:.0f} s")
     return 0

@@ -1,4 +1,4 @@
-"""Parts of the drive loop: the dashboard video, the Udacity-format recorder and the expert labeller."""
+"""Parts of the drive loop: the dashboard video, the Udacity-format recorder and the expert labellers."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import numpy as np
 from drivelab.data.record import Recorder
 from drivelab.driving.loop import BasePart, Step
 from drivelab.driving.video import VideoWriter, dashboard
+from drivelab.sim.avoidance import AvoidanceConfig, AvoidingDriver
 from drivelab.sim.expert import ExpertConfig, ExpertDriver
 from drivelab.sim.render import track_minimap
 from drivelab.sim.simulator import Simulator
@@ -34,6 +35,28 @@ class ExpertLabelPart(BasePart):
     def on_step(self, step: Step) -> None:
         if step.label is None and self._driver is not None:
             step.label = self._driver.label(step.gt)
+
+
+class AvoidingExpertLabelPart(ExpertLabelPart):
+    """Puts the avoiding expert's command for the current state into ``step.label``: what ``expert-avoid``, which knows
+    the scenario's obstacles, would do from where the driving pilot has brought the car (DAgger's labels).
+
+    Its plan is the one ``expert-avoid`` drives (built once per drive from the scenario), so from a late or weak swerve
+    the label steers harder toward the planned offset. Only the steering is a clean label: the speed controller's state
+    is the labeller's own, not the car's. It replaces any label the pilot gave (the lane expert's knows no obstacles).
+    """
+
+    def __init__(self, config: ExpertConfig | None = None, avoidance: AvoidanceConfig | None = None) -> None:
+        super().__init__(config)
+        self.avoidance = avoidance or AvoidanceConfig()
+        self._avoiding: AvoidingDriver | None = None
+
+    def start(self, sim: Simulator) -> None:
+        self._avoiding = AvoidingDriver(sim.track, self.config, vehicle=sim.config.vehicle, dt_s=sim.config.dt_s, avoidance=self.avoidance)
+
+    def on_step(self, step: Step) -> None:
+        if self._avoiding is not None:
+            _, step.label = self._avoiding.act(step.gt, step.observation.scenario)
 
 
 class VideoPart(BasePart):
@@ -117,17 +140,26 @@ class RecorderPart(BasePart):
 
     The log's command is the expert's clean label when there is one (the pilot's command otherwise),
     as the paper's recordings with steering noise need: the car drifts, the label recovers.
+    With ``max_standing_s``, a car that has stood still (below 0.1 m/s) for longer than that is not
+    recorded until it moves again: a pilot stuck before an obstacle would fill the log with one frame.
     """
 
-    def __init__(self, recorder: Recorder, settings: dict | None = None) -> None:
-        self.recorder, self.settings = recorder, settings or {}
+    def __init__(self, recorder: Recorder, settings: dict | None = None, max_standing_s: float | None = None) -> None:
+        self.recorder, self.settings, self.max_standing_s = recorder, settings or {}, max_standing_s
+        self.standing_s = 0.0
 
     def start(self, sim: Simulator) -> None:
         self.recorder.start_track(sim, self.settings)
+        self.standing_s = 0.0
+
+    def _paused(self) -> bool:
+        return self.max_standing_s is not None and self.standing_s > self.max_standing_s
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
-        return self.recorder.cameras if self.recorder.due(time_s) else ()
+        return self.recorder.cameras if self.recorder.due(time_s) and not self._paused() else ()
 
     def on_step(self, step: Step) -> None:
-        if self.recorder.due(step.gt.time_s):
+        paused = self._paused()  # as when cameras() was asked for this step's frames
+        self.standing_s = self.standing_s + step.sim.config.dt_s if step.gt.speed_mps < 0.1 else 0.0
+        if self.recorder.due(step.gt.time_s) and not paused:
             self.recorder.write(step.sim, step.gt, dict(step.observation.frames), step.label or step.controls, step.controls)
