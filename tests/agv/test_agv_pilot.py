@@ -191,8 +191,13 @@ def test_the_lane_network_drives_when_nothing_is_being_passed_and_only_the_netwo
 def test_the_pilot_creeps_on_to_the_pass_gap_only_once_the_avoiding_network_steers_a_pass() -> None:
     lane = _FakeSteering(-0.5)
     pilot = CameraAvoidingPilot(
-        _FakeSteering(0.25), _FakePerception(2.5), speed_mph=9.0, lane=lane, arbitration=ArbitrationConfig(blend_s=0.0)
-    )  # type: ignore[arg-type]
+        _FakeSteering(0.25),
+        _FakePerception(2.5),  # type: ignore[arg-type]
+        speed_mph=9.0,
+        config=SpeedPolicyConfig(pass_gap_m=1.0),
+        lane=lane,  # type: ignore[arg-type]
+        arbitration=ArbitrationConfig(blend_s=0.0),
+    )
     pilot.reset()
     first = pilot.act(_obs(0.0, 0.0))  # 2.5 m ahead, inside the 3 m gap, standing: not judged yet
     assert first.steering == -0.5 and first.throttle == 0.0
@@ -270,11 +275,12 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     (tmp_path / PILOT_CARD).write_text(json.dumps({**older, "format_version": 2}))
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.pass_steering == "avoid"  # a version-2 card steers as it was measured
     del older["speed"]["pass_gap_m"]
+    older["speed"]["gap_m"] = 2.5
     (tmp_path / PILOT_CARD).write_text(json.dumps({**older, "format_version": 3}))
     card = PilotCard.read(tmp_path / PILOT_CARD)
-    assert card.arbitration.pass_steering == "avoid-hold" and card.speed.pass_gap_m == card.speed.gap_m  # version 3: one gap
+    assert card.arbitration.pass_steering == "avoid-hold" and card.speed.pass_gap_m == 2.5  # version 3: one gap throughout
     (tmp_path / PILOT_CARD).write_text(json.dumps(older))
-    assert PilotCard.read(tmp_path / PILOT_CARD).speed.pass_gap_m == SpeedPolicyConfig().pass_gap_m == 1.0
+    assert PilotCard.read(tmp_path / PILOT_CARD).speed.pass_gap_m == SpeedPolicyConfig().pass_gap_m == 3.0  # version 4: the default
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not

@@ -71,10 +71,11 @@ class SpeedPolicyConfig:
     """How the camera's obstacle estimate limits the speed."""
 
     gap_m: float = 3.0  #: stand this far (front bumper to obstacle) before an obstacle that stays in the path
-    #: ... or this far while the avoiding network swerves round a standing obstacle: swerving, the camera sees it at an
-    #: angle and reads it nearer than it is (2.2-3.3 m for 4.9-5.0 m, traced), and a car the cap stops half-way out can
-    #: no longer steer; creeping on, it gets round (the protective field still brakes fully)
-    pass_gap_m: float = 1.0
+    #: ... or this far while a standing obstacle is being passed (the avoiding network swerving, or the other lane held).
+    #: Swerving, the camera sees it at an angle and reads it nearer than it is (2.2-3.3 m for 4.9-5.0 m, traced), and a
+    #: car the cap stops half-way out can no longer steer; a smaller gap lets it creep on and round. But a blocked road
+    #: is judged standing too: at 1 m the held-out runs hit it in 3 of 10 (tuning runs: 0 of 10), so the default is the gap
+    pass_gap_m: float = 3.0
     decel_mps2: float = 2.0  #: the cap lets the car stop within the distance left at this deceleration ...
     time_gap_s: float = 1.0  #: ... and keeps this time gap to it (following a slower car)
     hold_s: float = 0.6  #: an in-path estimate that drops out is kept this long, its distance dead-reckoned
@@ -240,8 +241,8 @@ class SpeedPolicy:
         return self.distance_m
 
     def controls(self, speed_mps: float, stop: bool, passing: bool = False) -> tuple[float, float]:
-        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully; ``passing``: the
-        avoiding network swerves round a standing obstacle (the gap is ``pass_gap_m``)."""
+        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully; ``passing``: a
+        standing obstacle is being passed (the gap is ``pass_gap_m``)."""
         cfg = self.config
         room = self.distance_m - (cfg.pass_gap_m if passing else cfg.gap_m)
         cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / cfg.time_gap_s))
