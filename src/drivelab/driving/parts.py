@@ -37,7 +37,7 @@ class ExpertLabelPart(BasePart):
             step.label = self._driver.label(step.gt)
 
 
-class AvoidingExpertLabelPart(ExpertLabelPart):
+class AvoidingExpertLabelPart(BasePart):
     """Puts the avoiding expert's command for the current state into ``step.label``: what ``expert-avoid``, which knows
     the scenario's obstacles, would do from where the driving pilot has brought the car (DAgger's labels).
 
@@ -47,8 +47,7 @@ class AvoidingExpertLabelPart(ExpertLabelPart):
     """
 
     def __init__(self, config: ExpertConfig | None = None, avoidance: AvoidanceConfig | None = None) -> None:
-        super().__init__(config)
-        self.avoidance = avoidance or AvoidanceConfig()
+        self.config, self.avoidance = config or ExpertConfig(), avoidance or AvoidanceConfig()
         self._avoiding: AvoidingDriver | None = None
 
     def start(self, sim: Simulator) -> None:
