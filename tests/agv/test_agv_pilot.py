@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -160,6 +161,28 @@ def test_a_slower_car_is_followed_with_the_lane_network_and_the_next_cone_of_a_t
     lead = Arbitration(cfg)
     trace = _approach(lead, 18.0, v - 2.0, v, 4.0)  # a car at 2 m/s: the fit says it moves
     assert lead.lead_mps == pytest.approx(2.0, abs=0.05) and not any(p for _, _, p in trace)
+    # a long follow: the fit of a 1.6 m/s car dips to ~0.6 m/s for a while (the camera's distance drifting); it is not
+    # passed (it was fitted moving), until it really stops
+    follow, t, gap = Arbitration(cfg), 0.0, 8.0
+    for i in range(400):  # 20 s at 1.6 m/s, the estimated gap shrinking by 1 m/s for 2 s half-way
+        drift = 1.0 if 200 <= i < 240 else 0.0
+        gap -= drift * 0.05
+        follow.update(ObstacleEstimate(True, gap), 1.6, t)
+        t += 0.05
+        assert not follow.passing, f"passed a moving car at t = {t:.2f} s (fit {follow.lead_mps})"
+    assert follow.lead_mps == pytest.approx(1.6, abs=0.05)
+    for _ in range(60):  # it stops; the car, still rolling at 1.6 m/s, closes in
+        gap -= 1.6 * 0.05
+        follow.update(ObstacleEstimate(True, max(gap, 0.5)), 1.6, t)
+        t += 0.05
+    assert follow.passing and follow.lead_mps is not None and follow.lead_mps < 0.3
+    once = Arbitration(replace(cfg, stopped_lead_mps=cfg.min_lead_mps))  # without the hysteresis the drift starts a pass
+    t, gap = 0.0, 8.0
+    for i in range(400):
+        gap -= (1.0 if 200 <= i < 240 else 0.0) * 0.05
+        once.update(ObstacleEstimate(True, gap), 1.6, t)
+        t += 0.05
+    assert once.pass_end_m > -math.inf
     cones = Arbitration(cfg)
     t = 0.0
     for _ in range(30):  # 1.5 s on the first cone, from 18 m to 12 m: engaged
@@ -281,6 +304,12 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     assert card.arbitration.pass_steering == "avoid-hold" and card.speed.pass_gap_m == 2.5  # version 3: one gap throughout
     (tmp_path / PILOT_CARD).write_text(json.dumps(older))
     assert PilotCard.read(tmp_path / PILOT_CARD).speed.pass_gap_m == SpeedPolicyConfig().pass_gap_m == 3.0  # version 4: the default
+    del older["arbitration"]["stopped_lead_mps"]
+    older["arbitration"]["min_lead_mps"] = 0.9
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**older, "format_version": 4}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.stopped_lead_mps == 0.9  # version 4: no hysteresis
+    (tmp_path / PILOT_CARD).write_text(json.dumps(older))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.stopped_lead_mps == ArbitrationConfig().stopped_lead_mps == 0.3
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
@@ -297,6 +326,7 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "arbitration": {"blend": 1}}, "blend"),
         ({**raw, "arbitration": []}, "'arbitration' must be an object"),
         ({**raw, "arbitration": {"pass_steering": "swerve"}}, "pass_steering"),
+        ({**raw, "arbitration": {"stopped_lead_mps": 1.0}}, "stopped_lead_mps"),
     ):
         (tmp_path / PILOT_CARD).write_text(json.dumps(bad))
         with pytest.raises(FileFormatError, match=match):
@@ -344,6 +374,45 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     r = drive(sim, pilot, laps=None, max_seconds=1.0, scenario=ScenarioConfig("lane_box", 0), progress=False)
     assert r.steps > 0
 
+    # the recording's frames, labelled by its obstacles.csv, train a perception too (a pilot's own drives: DAgger's)
+    from drivelab.data.preprocess import read_rgb
+    from drivelab.data.reader import read_obstacle_labels
+
+    lines = (tmp_path / "rec" / "obstacles.csv").read_text().splitlines()  # two rows made in-path: 12 m, and 50 m (out of range)
+    for row, d in ((2, 12.0), (4, 50.0)):
+        f = lines[1 + row].split(",")  # after the header
+        f[5:9] = ["1", "box", str(d), "0.1"]
+        lines[1 + row] = ",".join(f)
+    (tmp_path / "rec" / "obstacles.csv").write_text("\n".join(lines) + "\n")
+    labels = read_obstacle_labels(tmp_path / "rec")
+    xr, yr, skipped = P.from_recordings([tmp_path / "rec"], every=1)
+    assert len(xr) == len(labels) == res["rows"] and skipped == 0 and xr.shape[1:] == (3, 80, 160)
+    assert np.array_equal(xr[0], P.preprocess(read_rgb(tmp_path / "rec" / next(iter(labels)))))
+    assert yr[1].tolist() == [0.0, 1.0] and yr[2].tolist() == pytest.approx([1.0, 12.0 / P.RANGE_M])
+    assert yr[4].tolist() == [0.0, 1.0] and yr[:, 0].sum() == 1  # beyond RANGE_M counts as none, as collect's
+    assert len(P.from_recordings([tmp_path / "rec"], every=4)[0]) == (len(labels) + 3) // 4
+    gt = (tmp_path / "rec" / "ground_truth.csv").read_text().splitlines()  # the expert kept to its lane but on row 2
+    col = gt[0].split(",").index("lateral_offset_m")
+    f = gt[1 + 2].split(",")
+    f[col] = "-1.5"
+    gt[1 + 2] = ",".join(f)
+    (tmp_path / "rec" / "ground_truth.csv").write_text("\n".join(gt) + "\n")
+    off_lane, y_off, _ = P.from_recordings([tmp_path / "rec"], every=1, min_offset_m=1.0)
+    assert len(off_lane) == 1 and np.array_equal(off_lane[0], xr[2]) and y_off[0].tolist() == yr[2].tolist()
+    none, _, skipped = P.from_recordings([tmp_path / "rec"], skip_tracks=[2])  # the validation tracks' rows are left out
+    assert len(none) == 0 and skipped == len(labels)
+    with pytest.raises(MissingFileError, match="obstacles.csv"):
+        P.from_recordings([tmp_path / "perc"])
+
+    # ... and set-perception gives the pilot that model; its steering networks stay as they were
+    P.save(net, P.PerceptionCard(threshold=0.8), tmp_path / "perc2")
+    steering = (out / "steering" / "model.safetensors").read_bytes()
+    assert main(["agv", "set-perception", str(out), str(tmp_path / "perc2")]) == 0
+    assert json.loads((out / "perception" / "model.json").read_text())["threshold"] == 0.8
+    assert json.loads((out / PILOT_CARD).read_text())["perception_source"] == str(tmp_path / "perc2")
+    assert (out / "steering" / "model.safetensors").read_bytes() == steering and not list(out.glob(".perception*"))
+    assert pilot_spec(out).build().perception.threshold == 0.8  # type: ignore[attr-defined]
+
 
 def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN001
     from drivelab.cli import main
@@ -361,6 +430,10 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     from drivelab.agv import perception as P
 
     P.save(P.ObstacleNet(), P.PerceptionCard(threshold=0.9), tmp_path / "perc")
+    rc = main(["agv", "set-perception", str(tmp_path), str(tmp_path / "perc")])  # not a pilot folder
+    assert rc == 2 and PILOT_CARD in capsys.readouterr().err and not (tmp_path / "perception").exists()
+    rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--recordings", str(tmp_path / "perc")])
+    assert rc == 2 and "obstacles.csv" in capsys.readouterr().err and not (tmp_path / "m").exists()
     base = ["agv", "train-pilot", str(tmp_path), "--perception", str(tmp_path / "perc"), "--out", str(tmp_path / "p")]
     rc = main([*base, "--oversample-passing", "0", "--exclude-scenarios", "slow_vehicle"])
     assert rc == 2 and "--exclude-scenarios" in capsys.readouterr().err

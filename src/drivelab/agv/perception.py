@@ -105,6 +105,68 @@ def collect(
     return np.stack(part.x), np.asarray(part.y, np.float32)
 
 
+def from_recordings(
+    folders: Sequence[str | os.PathLike[str]],
+    every: int = 3,
+    skip_tracks: Sequence[int] = (),
+    min_offset_m: float = 0.0,
+    progress: bool = True,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Center frames of recordings with their ``obstacles.csv`` labels (e.g. DAgger drives of a camera pilot, which see
+    the road from the offset, yawed poses a pilot gets into and the expert's drives lack).
+
+    Every ``every``-th labelled row of each folder, rows on ``skip_tracks`` left out (the validation
+    tracks of the threshold); ``min_offset_m`` > 0 keeps only rows where the car was at least that
+    far from its lane center (``ground_truth.csv``): the poses after a swerve, without the pilot's
+    own approaches in the lane, which the expert's drives already cover. Returns (N, 3, 80, 160)
+    uint8, (N, 2) float32 labels as :func:`collect`'s, and the number of rows skipped for their track.
+    """
+    from tqdm import tqdm
+
+    from drivelab.data.preprocess import read_rgb
+    from drivelab.data.reader import read_obstacle_labels, resolve_image
+
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    skip, picked, skipped = set(skip_tracks), [], 0
+    for folder in folders:
+        labels = read_obstacle_labels(folder)
+        if not labels:
+            raise MissingFileError(Path(folder), "no obstacles.csv (record it with drivelab agv record)")
+        offsets = _lateral_offsets(Path(folder)) if min_offset_m > 0 else {}
+        for i, (center, lab) in enumerate(labels.items()):
+            if lab["track"] in skip:
+                skipped += 1
+            elif i % every == 0 and (min_offset_m <= 0 or abs(offsets.get(center, 0.0)) >= min_offset_m):
+                picked.append((resolve_image(center, Path(folder)), lab))
+    x = np.empty((len(picked), 3, *INPUT_HW), np.uint8)
+    y = np.empty((len(picked), 2), np.float32)
+    for n, (path, lab) in enumerate(tqdm(picked, unit="frame", desc="reading recordings", disable=not progress)):
+        x[n] = preprocess(read_rgb(path))
+        d = float(lab["distance_m"])  # type: ignore[arg-type]
+        y[n] = (1.0, max(d, 0.0) / RANGE_M) if lab["in_path"] and d <= RANGE_M else (0.0, 1.0)
+    return x, y, skipped
+
+
+def _lateral_offsets(folder: Path) -> dict[str, float]:
+    """``lateral_offset_m`` of a recording's rows, by center image path as written (``ground_truth.csv``)."""
+    import csv
+
+    from drivelab.data.udacity import GROUND_TRUTH_NAME
+
+    path = folder / GROUND_TRUTH_NAME
+    if not path.exists():
+        raise MissingFileError(path, "needed to pick the rows by lateral offset (record it with drivelab agv record)")
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = csv.DictReader(f)
+        if "lateral_offset_m" not in (rows.fieldnames or []):
+            raise FileFormatError(path, f"no lateral_offset_m column (header: {rows.fieldnames})")
+        try:
+            return {r["center"]: float(r["lateral_offset_m"]) for r in rows if r.get("lateral_offset_m")}
+        except ValueError as e:
+            raise FileFormatError(path, f"line {rows.line_num}: {e}") from None
+
+
 @dataclass(frozen=True)
 class PerceptionCard:
     architecture: str = ARCHITECTURE
@@ -114,6 +176,8 @@ class PerceptionCard:
     train_tracks: tuple[int, ...] = ()
     train_scenarios: tuple[str, ...] = ()
     train_seeds: tuple[int, ...] = ()
+    train_recordings: tuple[str, ...] = ()  #: recording folders whose frames were trained on too ...
+    recording_min_offset_m: float = 0.0  #: ... their rows with the car at least this far from its lane center
     samples: int = 0
     epochs: int = 0
     seconds: float = 0.0
@@ -248,7 +312,7 @@ def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
         raise FileFormatError(p / CARD_FILE, f"a field is missing or invalid ({e})") from None
     if not 0.0 < float(card.threshold) < 1.0:
         raise FileFormatError(p / CARD_FILE, f"field 'threshold' must be in (0, 1), got {card.threshold!r}")
-    for k in ("train_tracks", "train_scenarios", "train_seeds"):
+    for k in ("train_tracks", "train_scenarios", "train_seeds", "train_recordings"):
         card = PerceptionCard(**{**asdict(card), k: tuple(getattr(card, k))})
     net = ObstacleNet()
     net.load_state_dict(load_file(str(p / MODEL_FILE)))

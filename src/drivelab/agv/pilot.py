@@ -59,9 +59,9 @@ from drivelab.sim.camera import CameraConfig
 from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
-#: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m;
-#: older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 4
+#: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m,
+#: 5 the arbitration's stopped_lead_mps; older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 5
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR = "steering", "perception", "lane"
 
@@ -115,6 +115,10 @@ class ArbitrationConfig:
     avoid_from_m: float = 20.0  #: in-path sightings this close are fitted ...
     judge_s: float = 1.0  #: ... for this long; a standing obstacle then hands the steering to the avoiding network ...
     min_lead_mps: float = 0.8  #: ... (slower than this, by the fit: standing; faster: a car to follow, the lane network keeps steering)
+    #: a car once fitted faster than ``min_lead_mps`` is judged standing (to be passed) only when the fit drops below this:
+    #: the fit is noisy, and over a long follow one low fit (0.79 m/s for a 1.6 m/s car, traced) started a pass round a
+    #: car that kept moving, which then ended beside it
+    stopped_lead_mps: float = 0.3
     pass_length_m: float = 9.0  #: ... until the car is this far beyond where it was last seen (its length + the car's)
     blend_s: float = 0.5  #: the hand-over, either way, is a linear blend over this long
     lead_window_s: float = 2.0  #: the fit's window
@@ -131,8 +135,10 @@ class ArbitrationConfig:
         o = "ArbitrationConfig"
         for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m", "hold_within_m"):
             v.positive(o, f, getattr(self, f))
-        for f in ("blend_s", "min_lead_mps"):
+        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps"):
             v.non_negative(o, f, getattr(self, f))
+        if self.stopped_lead_mps > self.min_lead_mps:
+            raise ValueError(f"{o}.stopped_lead_mps ({self.stopped_lead_mps}) must not exceed min_lead_mps ({self.min_lead_mps})")
         if self.pass_steering not in PASS_STEERING:
             raise ValueError(f"ArbitrationConfig.pass_steering must be one of {PASS_STEERING}, got {self.pass_steering!r}")
         if self.judge_s > self.lead_window_s:
@@ -148,7 +154,8 @@ class Arbitration:
     sightings while passing — the next cone of a taper — only extend the pass: the fit is not
     trusted once the car swerves, when farther obstacles come into the path and the nearest seems
     to run away). A car moving faster than ``min_lead_mps`` is followed, as the expert does: the
-    lane network steers and the speed cap keeps the gap.
+    lane network steers and the speed cap keeps the gap; it is passed only once the fit says it
+    has stopped (below ``stopped_lead_mps``).
     """
 
     def __init__(self, config: ArbitrationConfig) -> None:
@@ -161,6 +168,7 @@ class Arbitration:
         self.lead_mps: float | None = None  #: the fitted speed of the obstacle being approached (None: not judged yet)
         self.pass_end_m = -math.inf  #: the odometer reading at which the pass is over
         self._seen: list[tuple[float, float]] = []  # (time s, position in odometer m) of the current obstacle
+        self._moving = False  # the current obstacle has been fitted faster than min_lead_mps
         self._time_s: float | None = None
 
     @property
@@ -193,7 +201,7 @@ class Arbitration:
         if estimate.in_path and estimate.distance_m <= cfg.avoid_from_m:
             pos = self.odometer_m + estimate.distance_m
             if self._seen and abs(pos - self._seen[-1][1]) > cfg.new_obstacle_m:  # another obstacle
-                self._seen = []
+                self._seen, self._moving = [], False
             self._seen.append((time_s, pos))
             while time_s - self._seen[0][0] > cfg.lead_window_s:
                 self._seen.pop(0)
@@ -201,8 +209,10 @@ class Arbitration:
                 self.pass_end_m = max(self.pass_end_m, pos + cfg.pass_length_m)
             else:
                 self.lead_mps = self._fit_lead()
-                if self.lead_mps is not None and self.lead_mps < cfg.min_lead_mps:
-                    self.pass_end_m = pos + cfg.pass_length_m
+                if self.lead_mps is not None:
+                    if self.lead_mps < (cfg.stopped_lead_mps if self._moving else cfg.min_lead_mps):
+                        self.pass_end_m = pos + cfg.pass_length_m
+                    self._moving = self._moving or self.lead_mps >= cfg.min_lead_mps
         goal = 1.0 if self.passing else 0.0
         step = 1.0 if cfg.blend_s == 0 else dt / cfg.blend_s
         self.weight = min(goal, self.weight + step) if goal > self.weight else max(goal, self.weight - step)
@@ -305,6 +315,8 @@ class PilotCard:
         arb = raw.get("arbitration", {})
         if version < 3 and isinstance(arb, dict) and "pass_steering" not in arb:  # before the hold: the avoiding network passed
             arb = {**arb, "pass_steering": "avoid"}
+        if version < 5 and isinstance(arb, dict) and "stopped_lead_mps" not in arb:  # before the hysteresis: one threshold
+            arb = {**arb, "stopped_lead_mps": arb.get("min_lead_mps", ArbitrationConfig.min_lead_mps)}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration)  # type: ignore[arg-type]
 

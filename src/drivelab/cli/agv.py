@@ -61,6 +61,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     tp.add_argument("--epochs", type=int, default=8)
     tp.add_argument("--max-seconds", type=float, default=600.0, help="training time cap (default 600)")
     tp.add_argument("--every", type=int, default=6, help="keep every n-th frame (default 6)")
+    tp.add_argument(
+        "--recordings",
+        nargs="+",
+        type=Path,
+        default=[],
+        metavar="DIR",
+        help="train on these recordings' center frames too, labelled by their obstacles.csv (e.g. a camera pilot's drives "
+        "from drivelab agv record --pilot: obstacles seen from the poses the pilot gets into); rows on --val-tracks are left out",
+    )
+    tp.add_argument("--recording-every", type=int, default=3, metavar="N", help="keep every N-th row of --recordings (default 3)")
+    tp.add_argument(
+        "--recording-min-offset",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="keep only --recordings rows with the car at least M m from its lane center (e.g. 1: the poses after a swerve; "
+        "the pilot's own approaches in the lane taught the network to see shoulder obstacles in its path); default 0: all",
+    )
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--no-scenery", action="store_true")
     tp.set_defaults(handler=cmd_train_perception)
@@ -126,6 +144,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--resume", action="store_true", help="continue an interrupted PilotNet run")
     tr.set_defaults(handler=cmd_train_pilot)
 
+    sp = agv.add_parser(
+        "set-perception",
+        help="give a camera pilot another perception model (its steering networks stay as trained)",
+        description="Replace PILOT/perception with a copy of PERCEPTION (e.g. retrained with --recordings of the pilot's own "
+        "drives) and note its source in PILOT/agv_pilot.json. The networks that steer are not touched.",
+    )
+    sp.add_argument("pilot", type=Path, help="a camera pilot folder (drivelab agv train-pilot)")
+    sp.add_argument("perception", type=Path, help="a perception model folder (drivelab agv train-perception)")
+    sp.set_defaults(handler=cmd_set_perception)
+
 
 def _scenarios(text: str) -> list[str]:
     from drivelab.sim.scenario import NAMED_SCENARIOS, scenario_info
@@ -179,15 +207,25 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{args.out} exists and is not empty; choose another --out")
     cfg = _sim_config(args.no_scenery)
     names = list(NAMED_SCENARIOS)
+    if args.recordings:  # read them first: a bad folder fails before minutes of collecting
+        xr, yr, skipped = P.from_recordings(
+            args.recordings, args.recording_every, skip_tracks=args.val_tracks, min_offset_m=args.recording_min_offset
+        )
+        n_in = int(yr[:, 0].sum())
+        print(f"{len(xr)} frames from {len(args.recordings)} recordings ({n_in} in path; {skipped} rows on validation tracks left out)")
     x, y = P.collect(args.tracks, names, args.seeds, cfg, every=args.every)
     if args.plain_seeds:
         x2, y2 = P.collect(args.tracks, [n for n in names if n != "shoulder"], args.plain_seeds, cfg, every=args.every, avoid=False)
         x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
+    if args.recordings:
+        x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
     net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds)
     card = P.PerceptionCard(
         train_tracks=tuple(args.tracks),
         train_scenarios=tuple(names),
         train_seeds=tuple(seeds),
+        train_recordings=tuple(str(r) for r in args.recordings),
+        recording_min_offset_m=args.recording_min_offset,
         samples=len(x),
         epochs=args.epochs,
         seconds=m["seconds"],
@@ -277,12 +315,7 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
     lane = None
     if args.lane_epochs and rests:
         lane = train(rests, out / LANE_DIR, replace(cfg, epochs=args.lane_epochs), resume=args.resume)
-    dst = out / PERCEPTION_DIR
-    tmp = out / f".{PERCEPTION_DIR}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(args.perception, tmp)
-    shutil.rmtree(dst, ignore_errors=True)
-    tmp.rename(dst)
+    _install_perception(args.perception, out)
     if lane is None:
         shutil.rmtree(out / LANE_DIR, ignore_errors=True)  # a card without a lane network: no stale one beside it
     write_pilot_card(
@@ -304,4 +337,39 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
         f"wrote {out}/agv_pilot.json, {STEERING_DIR}/, {'lane/, ' if lane else ''}{PERCEPTION_DIR}/ — grade it with "
         f"drivelab evaluate {out} --scenario all"
     )
+    return 0
+
+
+def _install_perception(src: Path, pilot: Path) -> None:
+    """Copy a perception model folder into ``pilot/perception`` (the old one is replaced only once the copy is whole)."""
+    import shutil
+
+    from drivelab.agv.pilot import PERCEPTION_DIR
+
+    dst, tmp, old = pilot / PERCEPTION_DIR, pilot / f".{PERCEPTION_DIR}.tmp", pilot / f".{PERCEPTION_DIR}.old"
+    for d in (tmp, old):
+        shutil.rmtree(d, ignore_errors=True)
+    shutil.copytree(src, tmp)
+    if dst.exists() or dst.is_symlink():
+        dst.rename(old)
+    tmp.rename(dst)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def cmd_set_perception(args: argparse.Namespace) -> int:
+    import json
+
+    from drivelab._io import atomic_write_text
+    from drivelab.agv import perception as P
+    from drivelab.agv.pilot import PERCEPTION_DIR, PILOT_CARD, PilotCard
+
+    card = PilotCard.read(args.pilot / PILOT_CARD)  # a clear error for a folder that is not a pilot
+    _, pc = P.load(args.perception)  # ... or a perception folder that does not load
+    if card.perception != PERCEPTION_DIR:
+        raise ValueError(f"{args.pilot / PILOT_CARD}: its perception is in {card.perception!r}, not {PERCEPTION_DIR!r}")
+    _install_perception(args.perception, args.pilot)
+    raw = dict(card.raw)
+    raw["perception_source"] = str(args.perception)
+    atomic_write_text(args.pilot / PILOT_CARD, json.dumps(raw, indent=2))
+    print(f"{args.pilot}: perception from {args.perception} (threshold {pc.threshold}, {pc.samples} training frames)")
     return 0
