@@ -391,7 +391,7 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     assert yr[1].tolist() == [0.0, 1.0] and yr[2].tolist() == pytest.approx([1.0, 12.0 / P.RANGE_M])
     assert yr[4].tolist() == [0.0, 1.0] and yr[:, 0].sum() == 1  # beyond RANGE_M counts as none, as collect's
     assert len(P.from_recordings([tmp_path / "rec"], every=4)[0]) == (len(labels) + 3) // 4
-    gt = (tmp_path / "rec" / "ground_truth.csv").read_text().splitlines()  # the expert kept to its lane but on row 2
+    gt = (tmp_path / "rec" / "ground_truth.csv").read_text().splitlines()  # row 2 made 1.5 m off the lane (the expert kept to it)
     col = gt[0].split(",").index("lateral_offset_m")
     f = gt[1 + 2].split(",")
     f[col] = "-1.5"
