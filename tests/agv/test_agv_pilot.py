@@ -161,28 +161,28 @@ def test_a_slower_car_is_followed_with_the_lane_network_and_the_next_cone_of_a_t
     lead = Arbitration(cfg)
     trace = _approach(lead, 18.0, v - 2.0, v, 4.0)  # a car at 2 m/s: the fit says it moves
     assert lead.lead_mps == pytest.approx(2.0, abs=0.05) and not any(p for _, _, p in trace)
+
     # a long follow: the fit of a 1.6 m/s car dips to ~0.6 m/s for a while (the camera's distance drifting); it is not
     # passed (it was fitted moving), until it really stops
-    follow, t, gap = Arbitration(cfg), 0.0, 8.0
-    for i in range(400):  # 20 s at 1.6 m/s, the estimated gap shrinking by 1 m/s for 2 s half-way
-        drift = 1.0 if 200 <= i < 240 else 0.0
-        gap -= drift * 0.05
-        follow.update(ObstacleEstimate(True, gap), 1.6, t)
-        t += 0.05
-        assert not follow.passing, f"passed a moving car at t = {t:.2f} s (fit {follow.lead_mps})"
+    def drifting_follow(arb: Arbitration) -> tuple[float, float]:
+        t, gap, passed = 0.0, 8.0, False
+        for i in range(400):  # 20 s at 1.6 m/s, the estimated gap shrinking by 1 m/s for 2 s half-way
+            gap -= (1.0 if 200 <= i < 240 else 0.0) * 0.05
+            arb.update(ObstacleEstimate(True, gap), 1.6, t)
+            t += 0.05
+            passed = passed or arb.passing
+        assert passed == (arb.config.stopped_lead_mps == arb.config.min_lead_mps)  # without the hysteresis: a pass
+        return t, gap
+
+    follow = Arbitration(cfg)
+    t, gap = drifting_follow(follow)
     assert follow.lead_mps == pytest.approx(1.6, abs=0.05)
     for _ in range(60):  # it stops; the car, still rolling at 1.6 m/s, closes in
         gap -= 1.6 * 0.05
         follow.update(ObstacleEstimate(True, max(gap, 0.5)), 1.6, t)
         t += 0.05
     assert follow.passing and follow.lead_mps is not None and follow.lead_mps < 0.3
-    once = Arbitration(replace(cfg, stopped_lead_mps=cfg.min_lead_mps))  # without the hysteresis the drift starts a pass
-    t, gap = 0.0, 8.0
-    for i in range(400):
-        gap -= (1.0 if 200 <= i < 240 else 0.0) * 0.05
-        once.update(ObstacleEstimate(True, gap), 1.6, t)
-        t += 0.05
-    assert once.pass_end_m > -math.inf
+    drifting_follow(Arbitration(replace(cfg, stopped_lead_mps=cfg.min_lead_mps)))
     cones = Arbitration(cfg)
     t = 0.0
     for _ in range(30):  # 1.5 s on the first cone, from 18 m to 12 m: engaged

@@ -137,7 +137,7 @@ def from_recordings(
         for i, (center, lab) in enumerate(labels.items()):
             if lab["track"] in skip:
                 skipped += 1
-            elif i % every == 0 and (min_offset_m <= 0 or abs(offsets.get(center, 0.0)) >= min_offset_m):
+            elif i % every == 0 and (min_offset_m <= 0 or abs(offsets.get(os.path.basename(center), 0.0)) >= min_offset_m):
                 picked.append((resolve_image(center, Path(folder)), lab))
     x = np.empty((len(picked), 3, *INPUT_HW), np.uint8)
     y = np.empty((len(picked), 2), np.float32)
@@ -149,22 +149,14 @@ def from_recordings(
 
 
 def _lateral_offsets(folder: Path) -> dict[str, float]:
-    """``lateral_offset_m`` of a recording's rows, by center image path as written (``ground_truth.csv``)."""
-    import csv
-
+    """``lateral_offset_m`` of a recording's rows (its ``ground_truth.csv``, as the log reader reads it), by image file name."""
+    from drivelab.data.reader import read_log
     from drivelab.data.udacity import GROUND_TRUTH_NAME
 
-    path = folder / GROUND_TRUTH_NAME
-    if not path.exists():
-        raise MissingFileError(path, "needed to pick the rows by lateral offset (record it with drivelab agv record)")
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = csv.DictReader(f)
-        if "lateral_offset_m" not in (rows.fieldnames or []):
-            raise FileFormatError(path, f"no lateral_offset_m column (header: {rows.fieldnames})")
-        try:
-            return {r["center"]: float(r["lateral_offset_m"]) for r in rows if r.get("lateral_offset_m")}
-        except ValueError as e:
-            raise FileFormatError(path, f"line {rows.line_num}: {e}") from None
+    log = read_log(folder)
+    if log.ground_truth is None or "lateral_offset_m" not in log.ground_truth:
+        raise MissingFileError(folder / GROUND_TRUTH_NAME, "a lateral_offset_m for every row is needed to pick rows by offset")
+    return {os.path.basename(c): float(d) for c, d in zip(log.center, log.ground_truth["lateral_offset_m"], strict=True)}
 
 
 @dataclass(frozen=True)
