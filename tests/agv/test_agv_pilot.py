@@ -282,6 +282,51 @@ def test_a_pass_can_be_held_in_the_other_lane_by_the_lane_network_on_the_mirrore
         ArbitrationConfig(pass_steering="swerve")
 
 
+@pytest.mark.parametrize("start", ["hold", "pass"])
+def test_the_pass_perception_looks_from_the_hold_or_the_pass_until_return_m_beyond_the_pass(start: str) -> None:
+    lane_view, pass_view = _FakePerception(12.0), _FakePerception(math.inf)
+    arb = ArbitrationConfig(blend_s=0.0, return_m=10.0, pass_perception_from=start)
+    pilot = CameraAvoidingPilot(_FakeSteering(0.1), lane_view, lane=_SideSteering(), arbitration=arb, pass_perception=pass_view)  # type: ignore[arg-type]
+    pilot.reset()
+    log = []  # (which perception looked, passing before the step, holding after it, odometer m)
+
+    def step(speed: float, t: float) -> None:
+        n, passing = len(pass_view.seen), pilot.arbitration.passing
+        pilot.act(_bright_right(speed, t))
+        log.append(("pass" if len(pass_view.seen) > n else "lane", passing, pilot._holding, pilot.arbitration.odometer_m))
+
+    for i in range(25):  # a box 12 m ahead, the car standing: judged after 1 s, the avoiding network swerves
+        step(0.0, 0.05 * i)
+    assert log[0][0] == "lane" and log[-1][1] and not log[-1][2]
+    first_pass = next(i for i, r in enumerate(log) if r[1])
+    lane_view.distance_m = math.inf  # then out of the camera's path; driving on, it is held once it is near
+    t = 1.25
+    while not log[-1][2]:
+        step(4.0, t)
+        t += 0.05
+    held_from = len(log) - 1
+    for _ in range(3):
+        step(4.0, t)
+        t += 0.05
+    # "pass": the pass perception from the pass's first step; "hold": from the step after the hold began
+    took_over = first_pass if start == "pass" else held_from + 1
+    assert first_pass < held_from and [r[0] for r in log] == ["lane"] * took_over + ["pass"] * (len(log) - took_over)
+    while pilot.arbitration.passing:
+        step(4.0, t)
+        t += 0.05
+    end_m = pilot.arbitration.pass_end_m
+    for _ in range(80):  # 16 m beyond the pass's end
+        step(4.0, t)
+        t += 0.05
+    after = [(who, odo - end_m) for who, passing, _, odo in log if not passing and odo > end_m - 0.3]
+    assert all(who == "pass" for who, beyond in after if beyond < 9.75) and all(who == "lane" for who, beyond in after if beyond > 10.25)
+    assert after[-1][0] == "lane" and not pilot._holding
+    pilot.reset()
+    assert pilot.looking_through() is lane_view  # a new episode starts in the lane
+    with pytest.raises(ValueError, match="pass_perception_from"):
+        ArbitrationConfig(pass_perception_from="swerve")
+
+
 def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(MissingFileError, match=PILOT_CARD):
         PilotCard.read(tmp_path / PILOT_CARD)
@@ -310,6 +355,10 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.stopped_lead_mps == 0.9  # version 4: no hysteresis
     (tmp_path / PILOT_CARD).write_text(json.dumps(older))
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.stopped_lead_mps == ArbitrationConfig().stopped_lead_mps == 0.3
+    assert PilotCard.read(tmp_path / PILOT_CARD).pass_perception is None  # a version-5 card: one perception
+    write_pilot_card(tmp_path, lane=True, pass_perception=True)
+    card = PilotCard.read(tmp_path / PILOT_CARD)
+    assert card.pass_perception == "pass_perception" and card.arbitration.pass_perception_from == "pass"
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
@@ -327,6 +376,9 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "arbitration": []}, "'arbitration' must be an object"),
         ({**raw, "arbitration": {"pass_steering": "swerve"}}, "pass_steering"),
         ({**raw, "arbitration": {"stopped_lead_mps": 1.0}}, "stopped_lead_mps"),
+        ({**raw, "arbitration": {"return_m": -1.0}}, "return_m"),
+        ({**raw, "arbitration": {"pass_perception_from": "now"}}, "pass_perception_from"),
+        ({**raw, "pass_perception": "../perc"}, "'pass_perception'"),
     ):
         (tmp_path / PILOT_CARD).write_text(json.dumps(bad))
         with pytest.raises(FileFormatError, match=match):
@@ -412,6 +464,14 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     assert json.loads((out / PILOT_CARD).read_text())["perception_source"] == str(tmp_path / "perc2")
     assert (out / "steering" / "model.safetensors").read_bytes() == steering and not list(out.glob(".perception*"))
     assert pilot_spec(out).build().perception.threshold == 0.8  # type: ignore[attr-defined]
+    assert pilot_spec(out).build().pass_perception is None  # type: ignore[attr-defined]
+    P.save(net, P.PerceptionCard(threshold=0.7), tmp_path / "perc3")
+    assert main(["agv", "set-perception", str(out), str(tmp_path / "perc3"), "--passing"]) == 0  # ... and a pass perception
+    card = PilotCard.read(out / PILOT_CARD)
+    assert card.pass_perception == "pass_perception" and card.raw["pass_perception_source"] == str(tmp_path / "perc3")
+    built = pilot_spec(out).build()
+    assert built.perception.threshold == 0.8 and built.pass_perception.threshold == 0.7  # type: ignore[attr-defined]
+    assert not list(out.glob(".pass_perception*"))
 
 
 def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN001

@@ -10,6 +10,10 @@ A pilot folder (kind ``agv-camera``) holds
   it drives whenever no obstacle is being passed and brings the car back to its lane center
   after a pass (see :class:`Arbitration`); on the mirrored frame, where the other lane looks like
   its own, it holds the other lane while the pass goes on (``pass_steering``);
+- ``pass_perception/`` (optional) — a second perception model, looked through from a pass's start until the
+  return is over (:attr:`Arbitration.returning`): one trained on the pilot's own drives off its lane
+  (``drivelab agv train-perception --recordings``), where the first one, trained on the expert's poses, sees obstacles
+  that are not there; the first stays in charge in the lane, where it misses less;
 - ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
@@ -60,10 +64,11 @@ from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m,
-#: 5 the arbitration's stopped_lead_mps; older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 5
+#: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from;
+#: older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 6
 PILOT_CARD = "agv_pilot.json"
-STEERING_DIR, PERCEPTION_DIR, LANE_DIR = "steering", "perception", "lane"
+STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,7 @@ def _settings(cls: type, raw: object, key: str, path: str | os.PathLike[str]):  
 
 
 PASS_STEERING = ("avoid", "avoid-hold", "hold")
+PASS_PERCEPTION_FROM = ("pass", "hold")
 
 
 @dataclass(frozen=True)
@@ -130,17 +136,26 @@ class ArbitrationConfig:
     #: ``avoid-hold`` holds once the obstacle is out of the path *and* its last sighting is this close ahead: the car
     #: has swerved, not lost sight of it for a few frames farther out
     hold_within_m: float = 9.0
+    #: with a pass perception: it looks from the pass's start (``pass``) or from when the other lane is held (``hold``) ...
+    #: ``pass``: swerving, the car stands yawed ~20 deg half-way out, laterally clear, where the first perception still saw
+    #: the obstacle in its path at 1-3 m and the car stood until the time limit (tuning runs: 3 such runs against 6 of ``hold``)
+    pass_perception_from: str = "pass"
+    return_m: float = 15.0  #: ... until the car is this far beyond the pass's end (odometer): the way back and a little more
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
         for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m", "hold_within_m"):
             v.positive(o, f, getattr(self, f))
-        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps"):
+        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m"):
             v.non_negative(o, f, getattr(self, f))
         if self.stopped_lead_mps > self.min_lead_mps:
             raise ValueError(f"{o}.stopped_lead_mps ({self.stopped_lead_mps}) must not exceed min_lead_mps ({self.min_lead_mps})")
         if self.pass_steering not in PASS_STEERING:
             raise ValueError(f"ArbitrationConfig.pass_steering must be one of {PASS_STEERING}, got {self.pass_steering!r}")
+        if self.pass_perception_from not in PASS_PERCEPTION_FROM:
+            raise ValueError(
+                f"ArbitrationConfig.pass_perception_from must be one of {PASS_PERCEPTION_FROM}, got {self.pass_perception_from!r}"
+            )
         if self.judge_s > self.lead_window_s:
             raise ValueError(f"ArbitrationConfig.judge_s ({self.judge_s}) must not exceed lead_window_s ({self.lead_window_s})")
 
@@ -174,6 +189,11 @@ class Arbitration:
     @property
     def passing(self) -> bool:
         return self.odometer_m < self.pass_end_m
+
+    @property
+    def returning(self) -> bool:
+        """A pass is on or ended less than ``return_m`` ago (odometer): the car may still be off its lane, yawed."""
+        return self.odometer_m < self.pass_end_m + self.config.return_m
 
     @property
     def last_sighting_ahead_m(self) -> float:
@@ -282,6 +302,7 @@ class PilotCard:
     raw: dict
     lane: str | None = None  #: the lane network's sub-folder (None: the avoiding network steers throughout)
     arbitration: ArbitrationConfig = ArbitrationConfig()
+    pass_perception: str | None = None  #: the pass perception's sub-folder (None: one perception throughout)
 
     @classmethod
     def read(cls, path: str | os.PathLike[str]) -> PilotCard:
@@ -300,7 +321,7 @@ class PilotCard:
         if not isinstance(version, int) or not 1 <= version <= PILOT_FORMAT_VERSION:
             raise FileFormatError(p, f"field 'format_version' must be an integer 1-{PILOT_FORMAT_VERSION}, got {version!r}")
         parts: dict[str, str | None] = {}
-        for key, default in (("steering", STEERING_DIR), ("perception", PERCEPTION_DIR), ("lane", None)):
+        for key, default in (("steering", STEERING_DIR), ("perception", PERCEPTION_DIR), ("lane", None), ("pass_perception", None)):
             sub = raw.get(key, default)
             if sub is None and default is None:
                 parts[key] = None
@@ -318,7 +339,7 @@ class PilotCard:
         if version < 5 and isinstance(arb, dict) and "stopped_lead_mps" not in arb:  # before the hysteresis: one threshold
             arb = {**arb, "stopped_lead_mps": arb.get("min_lead_mps", ArbitrationConfig.min_lead_mps)}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
-        return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration)  # type: ignore[arg-type]
+        return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration, parts["pass_perception"])  # type: ignore[arg-type]
 
 
 def write_pilot_card(
@@ -327,8 +348,10 @@ def write_pilot_card(
     extra: dict | None = None,
     lane: bool = False,
     arbitration: ArbitrationConfig | None = None,
+    pass_perception: bool = False,
 ) -> Path:
-    """``agv_pilot.json``; ``lane``: the folder has a lane network in ``lane/``."""
+    """``agv_pilot.json``; ``lane``: the folder has a lane network in ``lane/``; ``pass_perception``: a pass perception in
+    ``pass_perception/``."""
     from drivelab._io import atomic_write_text
 
     doc = {
@@ -337,6 +360,7 @@ def write_pilot_card(
         "steering": STEERING_DIR,
         "perception": PERCEPTION_DIR,
         "lane": LANE_DIR if lane else None,
+        "pass_perception": PASS_PERCEPTION_DIR if pass_perception else None,
         "speed": asdict(speed or SpeedPolicyConfig()),
         "arbitration": asdict(arbitration or ArbitrationConfig()),
         **(extra or {}),
@@ -364,8 +388,9 @@ class CameraAvoidingPilot:
         name: str = "agv-camera",
         lane: ModelPilot | None = None,
         arbitration: ArbitrationConfig | None = None,
+        pass_perception: PerceptionEstimator | None = None,
     ) -> None:
-        self.steering, self.perception, self.lane = steering, perception, lane
+        self.steering, self.perception, self.lane, self.pass_perception = steering, perception, lane, pass_perception
         self.arbitration = Arbitration(arbitration or ArbitrationConfig())
         self.config = config or SpeedPolicyConfig()
         self.speed_mph, self.name = speed_mph, name
@@ -381,14 +406,17 @@ class CameraAvoidingPilot:
         card = PilotCard.read(d / PILOT_CARD)
         steering_dir, perception_dir = d / card.steering, d / card.perception
         lane_dir = None if card.lane is None else d / card.lane
+        pass_dir = None if card.pass_perception is None else d / card.pass_perception
         subs = [(steering_dir, "a PilotNet model folder"), (perception_dir, "an obstacle perception model folder")]
         subs += [] if lane_dir is None else [(lane_dir, "the lane PilotNet model folder")]
+        subs += [] if pass_dir is None else [(pass_dir, "the pass perception model folder")]
         for sub, what in subs:
             if not sub.is_dir():
                 raise MissingFileError(sub, f"missing: {d / PILOT_CARD} names it as {what}")
         steering = ModelPilot(SteeringModel(steering_dir, backend), speed_mph)
         lane = None if lane_dir is None else ModelPilot(SteeringModel(lane_dir, backend), speed_mph)
-        return cls(steering, PerceptionEstimator(perception_dir), speed_mph, card.speed, d.name, lane, card.arbitration)
+        pass_perception = None if pass_dir is None else PerceptionEstimator(pass_dir)
+        return cls(steering, PerceptionEstimator(perception_dir), speed_mph, card.speed, d.name, lane, card.arbitration, pass_perception)
 
     def check_rig(self, rig: Mapping[str, CameraConfig]) -> None:
         self.steering.check_rig(rig)
@@ -401,10 +429,21 @@ class CameraAvoidingPilot:
             self.lane.reset()
         self.arbitration.reset()
         self.perception.reset()
+        if self.pass_perception is not None:
+            self.pass_perception.reset()
         self.policy.reset()
         self.logic.reset()
         self.state, self.estimate = "clear", ObstacleEstimate(False)
         self._holding = self._mirror_view = False
+
+    def looking_through(self) -> PerceptionEstimator:
+        """The perception in charge: the pass perception (if any) from the pass's start or hold until the return is over."""
+        arb = self.arbitration
+        if self.pass_perception is None or not arb.returning:
+            return self.perception
+        if arb.passing and arb.config.pass_perception_from == "hold" and not self._holding:
+            return self.perception  # still swerving round what the lane's view shows
+        return self.pass_perception
 
     def act(self, observation: Observation) -> Controls:
         # the parts see the center frame, the speed and the time: nothing of the simulator's ground truth
@@ -418,7 +457,7 @@ class CameraAvoidingPilot:
         # while the other lane is held, the perception looks at the mirrored frame too: there the other lane looks like
         # the car's own, as in the frames it was trained on (unmirrored, it saw obstacles in the empty other lane)
         # (from when the obstacle has left the unmirrored path: mirrored, the car still in its own lane is as unfamiliar)
-        self.estimate = self.perception.estimate(mirrored() if self._mirror_view and arb.passing else seen)
+        self.estimate = self.looking_through().estimate(mirrored() if self._mirror_view and arb.passing else seen)
         w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s)
         mode = arb.config.pass_steering if self.lane is not None else "avoid"
         if w == 0.0:
@@ -448,7 +487,8 @@ def load_pilot(path: Path, options: PilotOptions) -> CameraAvoidingPilot:
 
 PILOT_KIND = PilotKind(
     name="agv-camera",
-    description="a camera-only avoiding pilot from drivelab agv train-pilot (agv_pilot.json + steering/ [+ lane/] + perception/)",
+    description="a camera-only avoiding pilot from drivelab agv train-pilot "
+    "(agv_pilot.json + steering/ [+ lane/] + perception/ [+ pass_perception/])",
     recognizes=is_pilot_folder,
     load=load_pilot,
 )

@@ -148,10 +148,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "set-perception",
         help="give a camera pilot another perception model (its steering networks stay as trained)",
         description="Replace PILOT/perception with a copy of PERCEPTION (e.g. retrained with --recordings of the pilot's own "
-        "drives) and note its source in PILOT/agv_pilot.json. The networks that steer are not touched.",
+        "drives) and note its source in PILOT/agv_pilot.json; with --passing, install it as the pass perception instead, "
+        "looked through from a pass until the return is over. The networks that steer are not touched.",
     )
     sp.add_argument("pilot", type=Path, help="a camera pilot folder (drivelab agv train-pilot)")
     sp.add_argument("perception", type=Path, help="a perception model folder (drivelab agv train-perception)")
+    sp.add_argument(
+        "--passing",
+        action="store_true",
+        help="install it as PILOT/pass_perception: the one in charge from a pass's start (or its hold: the card's "
+        "pass_perception_from) until the return is over (one trained with --recordings --recording-min-offset on the "
+        "pilot's own drives); the other stays in charge in the lane",
+    )
     sp.set_defaults(handler=cmd_set_perception)
 
 
@@ -340,13 +348,11 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _install_perception(src: Path, pilot: Path) -> None:
-    """Copy a perception model folder into ``pilot/perception`` (the old one is replaced only once the copy is whole)."""
+def _install_perception(src: Path, pilot: Path, sub: str = "perception") -> None:
+    """Copy a perception model folder into ``pilot/sub`` (the old one is replaced only once the copy is whole)."""
     import shutil
 
-    from drivelab.agv.pilot import PERCEPTION_DIR
-
-    dst, tmp, old = pilot / PERCEPTION_DIR, pilot / f".{PERCEPTION_DIR}.tmp", pilot / f".{PERCEPTION_DIR}.old"
+    dst, tmp, old = pilot / sub, pilot / f".{sub}.tmp", pilot / f".{sub}.old"
     for d in (tmp, old):
         shutil.rmtree(d, ignore_errors=True)
     shutil.copytree(src, tmp)
@@ -358,18 +364,26 @@ def _install_perception(src: Path, pilot: Path) -> None:
 
 def cmd_set_perception(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import asdict
 
     from drivelab._io import atomic_write_text
     from drivelab.agv import perception as P
-    from drivelab.agv.pilot import PERCEPTION_DIR, PILOT_CARD, PilotCard
+    from drivelab.agv.pilot import PASS_PERCEPTION_DIR, PERCEPTION_DIR, PILOT_CARD, PILOT_FORMAT_VERSION, PilotCard
 
     card = PilotCard.read(args.pilot / PILOT_CARD)  # a clear error for a folder that is not a pilot
     _, pc = P.load(args.perception)  # ... or a perception folder that does not load
-    if card.perception != PERCEPTION_DIR:
-        raise ValueError(f"{args.pilot / PILOT_CARD}: its perception is in {card.perception!r}, not {PERCEPTION_DIR!r}")
-    _install_perception(args.perception, args.pilot)
-    raw = dict(card.raw)
-    raw["perception_source"] = str(args.perception)
+    if args.passing:
+        key, sub, current = "pass_perception", PASS_PERCEPTION_DIR, card.pass_perception
+    else:
+        key, sub, current = "perception", PERCEPTION_DIR, card.perception
+    if current not in (None, sub):
+        raise ValueError(f"{args.pilot / PILOT_CARD}: its {key} is in {current!r}, not {sub!r}")
+    _install_perception(args.perception, args.pilot, sub)
+    raw = {**card.raw, f"{key}_source": str(args.perception)}
+    if args.passing:
+        # the card is rewritten as this version reads it: an older card's settings keep their measured meaning
+        raw.update(format_version=PILOT_FORMAT_VERSION, pass_perception=sub, arbitration=asdict(card.arbitration), speed=asdict(card.speed))
     atomic_write_text(args.pilot / PILOT_CARD, json.dumps(raw, indent=2))
-    print(f"{args.pilot}: perception from {args.perception} (threshold {pc.threshold}, {pc.samples} training frames)")
+    what = "the pass perception" if args.passing else "perception"
+    print(f"{args.pilot}: {what} from {args.perception} (threshold {pc.threshold}, {pc.samples} training frames)")
     return 0
