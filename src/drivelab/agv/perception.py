@@ -90,10 +90,12 @@ def collect(
     speed_mph: float = 9.0,
     progress: bool = True,
     avoid: bool = True,
+    max_seconds: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 2) float32 labels.
 
-    ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them).
+    ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them);
+    ``max_seconds`` caps each drive (simulated s; None: the route at 4 m/s and 5 s more).
     """
     from drivelab.agv.record import scenario_drives
 
@@ -101,7 +103,8 @@ def collect(
     for sim, _name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, sim_config, "collecting", progress):
         cls = AvoidingExpertPilot if avoid else ExpertPilot
         pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
-        drive(sim, pilot, laps=None, max_seconds=route / 4.0 + 5.0, parts=[part], scenario=sc, progress=False)
+        cap = route / 4.0 + 5.0 if max_seconds is None else min(route / 4.0 + 5.0, max_seconds)
+        drive(sim, pilot, laps=None, max_seconds=cap, parts=[part], scenario=sc, progress=False)
     return np.stack(part.x), np.asarray(part.y, np.float32)
 
 

@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drivelab.cli.agv_build import BuildConfig
 from drivelab.cli.common import seed_range, track_range, training_fields
+
+BUILD_DEFAULTS = BuildConfig()
 
 _SCENARIOS_HELP = (
     "comma-separated scenario names or 'all' (lane_box, lane_cones, stopped_car, lane_blocked, road_blocked, shoulder, slow_vehicle)"
@@ -30,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--noise", type=float, default=0.05, help="steering noise of the driven expert (the label stays clean)")
     r.add_argument("--speed", type=float, default=9.0, help="set speed in mph (default 9)")
     r.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
+    r.add_argument("--drive-seconds", type=float, default=75.0, metavar="S", help="each drive at most S simulated s (default 75)")
     r.add_argument(
         "--pilot",
         default="expert-avoid",
@@ -81,6 +85,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--no-scenery", action="store_true")
+    tp.add_argument(
+        "--drive-seconds", type=float, default=None, metavar="S", help="each collected and validation drive at most S simulated s"
+    )
     tp.set_defaults(handler=cmd_train_perception)
 
     c = agv.add_parser("calibrate", help="choose a perception model's threshold on validation drives of training tracks")
@@ -162,6 +169,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     sp.set_defaults(handler=cmd_set_perception)
 
+    b = agv.add_parser(
+        "build-pilot",
+        help="the whole camera-pilot recipe of docs/agv.md in one resumable command (hours on 2 cores)",
+        description="Record the avoiding expert, train the lane perception and the first pilot, run two DAgger rounds, train "
+        "the pass perception on the pilot's own drives and install it: the nine commands of docs/agv.md, each in its own "
+        "process, into OUT. OUT/build.json holds the steps done; the same command again goes on from the first step not done. "
+        "The pilot is OUT/pilot_d2.",
+    )
+    b.add_argument("--out", type=Path, required=True, help="build folder (created; an unfinished one is continued)")
+    b.add_argument("--jobs", type=int, default=2, help="recording processes side by side, by track (default 2, one per core)")
+    b.add_argument("--dry-run", action="store_true", help="print the steps and their commands, run nothing")
+    d = BUILD_DEFAULTS
+    b.add_argument("--tracks", default=d.tracks, help=f"recording and DAgger tracks (default {d.tracks})")
+    b.add_argument("--perception-tracks", default=d.perception_tracks, help=f"default {d.perception_tracks}")
+    b.add_argument("--val-tracks", default=d.val_tracks, help=f"the perceptions' threshold tracks (default {d.val_tracks})")
+    b.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="every training at most N epochs (a quick try; default: the recipe's 6 for the perceptions, 4, 4, 3 for the "
+        "pilots, 3 for their lane networks)",
+    )
+    b.add_argument("--drive-seconds", type=float, default=None, metavar="S", help="each recorded or collected drive at most S simulated s")
+    b.set_defaults(handler=cmd_build_pilot)
+
 
 def _scenarios(text: str) -> list[str]:
     from drivelab.sim.scenario import NAMED_SCENARIOS, scenario_info
@@ -192,6 +225,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         args.noise,
         args.speed,
         sim_config=_sim_config(args.no_scenery),
+        max_seconds=_positive(args.drive_seconds, "--drive-seconds"),
         pilot=pilot_spec(args.pilot, PilotOptions(speed_mph=args.speed)),
     )
     print(f"recorded {res['drives']} drives, {res['rows']} rows into {args.out} in {res['wall_s']:.0f} s")
@@ -221,9 +255,11 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         )
         n_in = int(yr[:, 0].sum())
         print(f"{len(xr)} frames from {len(args.recordings)} recordings ({n_in} in path; {skipped} rows on validation tracks left out)")
-    x, y = P.collect(args.tracks, names, args.seeds, cfg, every=args.every)
+    cap = None if args.drive_seconds is None else _positive(args.drive_seconds, "--drive-seconds")
+    x, y = P.collect(args.tracks, names, args.seeds, cfg, every=args.every, max_seconds=cap)
     if args.plain_seeds:
-        x2, y2 = P.collect(args.tracks, [n for n in names if n != "shoulder"], args.plain_seeds, cfg, every=args.every, avoid=False)
+        plain = [n for n in names if n != "shoulder"]
+        x2, y2 = P.collect(args.tracks, plain, args.plain_seeds, cfg, every=args.every, avoid=False, max_seconds=cap)
         x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
     if args.recordings:
         x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
@@ -240,13 +276,19 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         val_accuracy=m["val_accuracy"],
         val_distance_mae_m=m["val_distance_mae_m"],
     )
-    threshold, info = P.calibrate(net, args.val_tracks, names, args.val_seeds, cfg, max_false_per_km=args.max_false_per_km)
+    threshold, info = P.calibrate(net, args.val_tracks, names, args.val_seeds, cfg, max_false_per_km=args.max_false_per_km, max_seconds=cap)
     P.save(net, P.with_calibration(card, threshold, info), args.out)
     print(
         f"trained on {len(x)} frames ({m['seconds']:.0f} s): validation accuracy {m['val_accuracy']:.3f}, distance MAE "
         f"{m['val_distance_mae_m']:.2f} m; threshold {threshold} chosen on tracks {_span(args.val_tracks)}; wrote {args.out}"
     )
     return 0
+
+
+def _positive(value: float, flag: str) -> float:
+    if not value > 0:
+        raise ValueError(f"{flag} must be > 0, got {value}")
+    return value
 
 
 def _span(xs: list[int]) -> str:
@@ -386,4 +428,26 @@ def cmd_set_perception(args: argparse.Namespace) -> int:
     atomic_write_text(args.pilot / PILOT_CARD, json.dumps(raw, indent=2))
     what = "the pass perception" if args.passing else "perception"
     print(f"{args.pilot}: {what} from {args.perception} (threshold {pc.threshold}, {pc.samples} training frames)")
+    return 0
+
+
+def cmd_build_pilot(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from drivelab.cli.agv_build import build
+
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    cfg = BuildConfig(
+        tracks=args.tracks, perception_tracks=args.perception_tracks, val_tracks=args.val_tracks, drive_seconds=args.drive_seconds
+    )
+    if args.epochs is not None:
+        n = args.epochs
+        cfg = replace(
+            cfg,
+            perception_epochs=min(n, cfg.perception_epochs),
+            pilot_epochs=tuple(min(n, e) for e in cfg.pilot_epochs),
+            lane_epochs=min(n, cfg.lane_epochs),
+        )
+    build(args.out, cfg, jobs=args.jobs, dry_run=args.dry_run)
     return 0

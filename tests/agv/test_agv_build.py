@@ -1,0 +1,85 @@
+"""``drivelab agv build-pilot``: the whole camera-pilot recipe, tiny, for real; resumed after what an interruption leaves."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from drivelab.agv.pilot import PILOT_CARD, PilotCard
+from drivelab.cli.agv_build import BUILD_CARD, BuildConfig, build, steps
+from drivelab.errors import FileFormatError
+
+TINY = BuildConfig(
+    tracks="2-3",
+    perception_tracks="5",
+    perception_seeds="0",
+    perception_plain_seeds="1",
+    val_tracks="6",
+    perception_epochs=1,
+    pilot_epochs=(1, 1, 1),
+    lane_epochs=1,
+    drive_seconds=3.0,
+)
+
+
+def test_the_recipe_is_the_documented_one() -> None:
+    plan = steps(BuildConfig(), jobs=2)
+    assert [s.name for s in plan] == ["rec", "perc", "pilot", "dag1", "pilot_d1", "dag2", "pilot_d2", "perc3", "passing"]
+    rec, dag2, perc3 = plan[0], plan[5], plan[7]
+    assert [p[p.index("--tracks") + 1] for p in rec.parts] == ["0-7", "8-15"]  # by track, one process each
+    assert dag2.parts[0][dag2.parts[0].index("--pilot") + 1] == "pilot_d1" and "--drive-seconds" not in dag2.parts[0]
+    assert " ".join(perc3.parts[0][-9:]) == "--recordings dag1/0 dag1/1 dag2/0 dag2/1 --recording-every 1 --recording-min-offset 1"
+    assert plan[-1].parts == (("agv", "set-perception", "pilot_d2", "perc3", "--passing"),)
+    assert [p[p.index("--tracks") + 1] for p in steps(BuildConfig(tracks="0-2,9"), jobs=3)[0].parts] == ["0", "1", "2,9"]
+    with pytest.raises(ValueError, match="BuildConfig.tracks"):
+        BuildConfig(tracks="a-b")
+    with pytest.raises(ValueError, match="epochs"):
+        BuildConfig(pilot_epochs=(4, 0, 3))
+
+
+def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_interruption(tmp_path, capfd) -> None:  # noqa: ANN001
+    from drivelab.driving.pilots import pilot_spec
+
+    out = tmp_path / "build"
+    build(out, TINY, jobs=2, dry_run=True)
+    assert "[9/9] passing" in capfd.readouterr().out and not out.exists()  # a dry run writes nothing
+
+    pilot = build(out, TINY, jobs=2)
+    card = json.loads((out / BUILD_CARD).read_text())
+    assert list(card["steps"]) == [s.name for s in steps(TINY, 2)]
+    assert all((out / p / "driving_log.csv").exists() for p in ("rec/0", "rec/1", "dag1/1", "dag2/0"))
+    assert "recorded 7 drives" in (out / "logs" / "rec.1.log").read_text()  # the second part's output
+    assert pilot == out / "pilot_d2" and PilotCard.read(pilot / PILOT_CARD).pass_perception == "pass_perception"
+    built = pilot_spec(pilot).build()
+    assert built.pass_perception is not None and built.lane is not None  # type: ignore[attr-defined]
+    capfd.readouterr()
+
+    # the same command again runs nothing; other settings are refused, naming the card and the field
+    mtime = (pilot / PILOT_CARD).stat().st_mtime_ns
+    build(out, TINY, jobs=2)
+    assert capfd.readouterr().out.count("— done") == 9 and (pilot / PILOT_CARD).stat().st_mtime_ns == mtime
+    with pytest.raises(FileFormatError, match=r"build\.json.*tracks: '2-3' then, '2' now"):
+        build(out, BuildConfig(**{**TINY.__dict__, "tracks": "2"}), jobs=2)
+
+    # interrupted in perc3: its step not recorded, a partial folder left; the rerun redoes it (and what follows) only
+    for name in ("perc3", "passing"):
+        del card["steps"][name]
+    (out / BUILD_CARD).write_text(json.dumps(card))
+    (out / "perc3" / "model.json").unlink()
+    (out / "perc3" / "partial.bin").write_bytes(b"x")
+    build(out, TINY, jobs=2)
+    text = capfd.readouterr().out
+    assert text.count("— done") == 7 and "[8/9] perc3" in text and "[9/9] passing" in text
+    assert (out / "perc3" / "model.json").exists() and not (out / "perc3" / "partial.bin").exists()
+    assert list(json.loads((out / BUILD_CARD).read_text())["steps"])[-2:] == ["perc3", "passing"]
+
+
+def test_a_failing_step_keeps_the_steps_before_it(tmp_path) -> None:  # noqa: ANN001
+    from drivelab.errors import DrivelabError
+
+    out = tmp_path / "build"
+    bad = BuildConfig(**{**TINY.__dict__, "tracks": "2", "val_tracks": "5"})  # the threshold's tracks = the trained ones
+    with pytest.raises(DrivelabError, match="step 'perc' failed: drivelab agv train-perception"):
+        build(out, bad, jobs=1)
+    assert list(json.loads((out / BUILD_CARD).read_text())["steps"]) == ["rec"]
