@@ -61,6 +61,8 @@ def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_in
     assert capfd.readouterr().out.count("— done") == 9 and (pilot / PILOT_CARD).stat().st_mtime_ns == mtime
     with pytest.raises(FileFormatError, match=r"build\.json.*tracks: '2-3' then, '2' now"):
         build(out, BuildConfig(**{**TINY.__dict__, "tracks": "2"}), jobs=2)
+    with pytest.raises(FileFormatError, match="jobs: 2 then, 1 now"):  # the later steps would read one part of two
+        build(out, TINY, jobs=1)
 
     # interrupted in perc3: its step not recorded, a partial folder left; the rerun redoes it (and what follows) only
     for name in ("perc3", "passing"):

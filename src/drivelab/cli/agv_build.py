@@ -133,12 +133,12 @@ def steps(cfg: BuildConfig, jobs: int = 2) -> list[Step]:
     ]
 
 
-def _read_card(out: Path, cfg: BuildConfig) -> dict:
+def _read_card(out: Path, settings: dict) -> dict:
     from drivelab.errors import FileFormatError
 
     path = out / BUILD_CARD
     if not path.exists():
-        return {"format": BUILD_FORMAT, "format_version": BUILD_FORMAT_VERSION, "config": _plain(cfg), "steps": {}}
+        return {"format": BUILD_FORMAT, "format_version": BUILD_FORMAT_VERSION, "config": settings, "steps": {}}
     try:
         card = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
@@ -146,14 +146,15 @@ def _read_card(out: Path, cfg: BuildConfig) -> dict:
     if not isinstance(card, dict) or card.get("format") != BUILD_FORMAT or not isinstance(card.get("steps"), dict):
         raise FileFormatError(path, f"expected a {BUILD_FORMAT!r} card with 'config' and 'steps'")
     was = card.get("config", {})
-    changed = [f"{k}: {was.get(k)!r} then, {v!r} now" for k, v in _plain(cfg).items() if was.get(k) != v]
+    changed = [f"{k}: {was.get(k)!r} then, {v!r} now" for k, v in settings.items() if was.get(k) != v]
     if changed:
         raise FileFormatError(path, f"this build was started with other settings ({'; '.join(changed)}); give those or another --out")
     return card
 
 
-def _plain(cfg: BuildConfig) -> dict:
-    return json.loads(json.dumps(asdict(cfg)))  # tuples as lists, as the card stores them
+def _settings(cfg: BuildConfig, jobs: int) -> dict:
+    """What the steps depend on, as the card stores it (tuples as lists); ``jobs`` too: it names the recordings' parts."""
+    return json.loads(json.dumps({**asdict(cfg), "jobs": jobs}))
 
 
 def _command(argv: tuple[str, ...]) -> str:
@@ -166,7 +167,7 @@ def build(out: Path, cfg: BuildConfig, jobs: int = 2, dry_run: bool = False) -> 
 
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{out} is a file; --out must be a folder")
-    card = _read_card(out, cfg)
+    card = _read_card(out, _settings(cfg, jobs))
     plan = steps(cfg, jobs)
     for i, step in enumerate(plan, 1):
         done = card["steps"].get(step.name)
