@@ -30,6 +30,7 @@ def test_the_recipe_is_the_documented_one() -> None:
     assert [p[p.index("--tracks") + 1] for p in rec.parts] == ["0-7", "8-15"]  # by track, one process each
     assert dag2.parts[0][dag2.parts[0].index("--pilot") + 1] == "pilot_d1" and "--drive-seconds" not in dag2.parts[0]
     assert " ".join(perc3.parts[0][-9:]) == "--recordings dag1/0 dag1/1 dag2/0 dag2/1 --recording-every 1 --recording-min-offset 1"
+    assert "--no-lane" in plan[1].parts[0] and "--no-lane" not in perc3.parts[0]  # only the pass perception reads the lane
     assert plan[-1].parts == (("agv", "set-perception", "pilot_d2", "perc3", "--passing"),)
     assert [p[p.index("--tracks") + 1] for p in steps(BuildConfig(tracks="0-2,9"), jobs=3)[0].parts] == ["0", "1", "2,9"]
     with pytest.raises(ValueError, match="BuildConfig.tracks"):
@@ -53,6 +54,8 @@ def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_in
     assert pilot == out / "pilot_d2" and PilotCard.read(pilot / PILOT_CARD).pass_perception == "pass_perception"
     built = pilot_spec(pilot).build()
     assert built.pass_perception is not None and built.lane is not None  # type: ignore[attr-defined]
+    assert built.pass_perception.reads_lane and not built.perception.reads_lane  # type: ignore[attr-defined]
+    assert built.arbitration.config.lane_wait_m == 4.5  # type: ignore[attr-defined]
     capfd.readouterr()
 
     # the same command again runs nothing; other settings are refused, naming the card and the field

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -81,3 +82,60 @@ def test_the_camera_estimator_reads_only_the_center_frame() -> None:
     frame = np.zeros((160, 320, 3), np.uint8)
     e = est.estimate(Observation(frames={"center": frame}, speed_mps=4.0, time_s=0.0))  # no ground truth at all
     assert est.cameras == ("center",) and 0.0 <= e.score <= 1.0 and (e.in_path or math.isinf(e.distance_m))
+
+
+def test_from_the_other_lane_the_next_obstacle_is_in_the_cars_lane_but_not_in_its_path() -> None:
+    from drivelab.driving.loop import BasePart
+    from drivelab.sim.avoidance import nearest_in_lane, nearest_in_path
+
+    sim = Simulator(3, CFG)
+    lane = sim.track.lane_offset_m
+    # two boxes in the car's lane, a cone in the other lane before them
+    sc = Scenario("two boxes", (Obstacle("box", 40.0, lane), Obstacle("box", 62.0, lane), Obstacle("cone", 25.0, -lane)), route_m=90.0)
+    seen: list[tuple[float, object, object]] = []
+    other: list[object] = []
+
+    class Labels(BasePart):
+        def on_step(self, step) -> None:  # noqa: ANN001
+            g = step.gt
+            seen.append((g.lateral_offset_m, nearest_in_path(sim.track, sc, g), nearest_in_lane(sim.track, sc, g, max_distance_m=40.0)))
+            other.append(nearest_in_lane(sim.track, sc, g, max_distance_m=40.0, other=True))
+
+    drive(sim, AvoidingExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=30.0, parts=[Labels()], scenario=sc, progress=False)
+    out = [(path, inlane) for off, path, inlane in seen if abs(off) > 2.0]  # out in the other lane, passing both boxes
+    assert out and all(path is None for path, _ in out)  # nothing in the car's path there ...
+    assert any(inlane is not None and inlane.index == 1 and inlane.distance_m > 3.0 for _, inlane in out)  # ... but the next box
+    start = [(path, inlane) for off, path, inlane in seen[:20]]  # in its own lane the two agree
+    assert all(path is not None and inlane is not None and path.index == inlane.index == 0 for path, inlane in start)
+    assert other[0] is not None and other[0].index == 2  # the other lane's (the car's lane on the mirrored frame) ...
+    assert all(o is None for o in other[-10:])  # ... passed by the end
+
+
+def test_a_v1_perception_model_still_loads_and_reads_no_lane_a_v2_one_does(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    from dataclasses import replace
+
+    from drivelab.agv import perception as P
+    from drivelab.errors import FileFormatError
+    from drivelab.types import Observation
+
+    obs = Observation(frames={"center": np.zeros((160, 320, 3), np.uint8)}, speed_mps=4.0, time_s=0.0)
+    P.save(P.ObstacleNet(2), replace(P.PerceptionCard(), architecture="obstacle-net-v1"), tmp_path / "v1")
+    P.save(P.ObstacleNet(), P.PerceptionCard(lane_threshold=0.01), tmp_path / "v2")
+    v1, v2 = P.PerceptionEstimator(tmp_path / "v1"), P.PerceptionEstimator(tmp_path / "v2")
+    v1.estimate(obs)
+    v2.estimate(obs)
+    assert not v1.reads_lane and v1.lane_estimate is None and v1.lane(obs) is None
+    assert v2.reads_lane and v2.lane_estimate is not None and v2.lane_estimate.in_path  # any score passes 0.01
+    assert v2.lane(obs) == v2.lane_estimate  # the same frame, read alone
+    (tmp_path / "v2" / P.CARD_FILE).write_text((tmp_path / "v1" / P.CARD_FILE).read_text())  # v2 weights, a v1 card
+    with pytest.raises(FileFormatError, match="obstacle-net-v1"):
+        P.load(tmp_path / "v2")
+    card = json.loads((tmp_path / "v1" / P.CARD_FILE).read_text())
+    for bad, match in (
+        ({**card, "architecture": "obstacle-net-v9"}, "obstacle-net-v9"),
+        ({**card, "lane_threshold": 1.5}, "lane_threshold"),
+    ):
+        (tmp_path / "v1" / P.CARD_FILE).write_text(json.dumps(bad))
+        with pytest.raises(FileFormatError, match=match):
+            P.load(tmp_path / "v1")

@@ -327,6 +327,94 @@ def test_the_pass_perception_looks_from_the_hold_or_the_pass_until_return_m_beyo
         ArbitrationConfig(pass_perception_from="swerve")
 
 
+def _pass_on(arb: Arbitration, v: float = 4.0) -> float:
+    """A box sighted from 12 m ahead for 1.5 s, then out of the path (swerved): a pass is on; returns the time."""
+    t = 0.0
+    for _ in range(30):
+        arb.update(ObstacleEstimate(True, 12.0 - v * t), v, t)
+        t += 0.05
+    assert arb.passing
+    return t
+
+
+def test_a_pass_lasts_while_the_lane_to_return_to_reads_taken_and_lane_wait_m_beyond() -> None:
+    cfg = ArbitrationConfig(blend_s=0.0)
+    v, dt = 4.0, 0.05
+    plain, waiting = Arbitration(cfg), Arbitration(cfg)
+    t = _pass_on(plain)
+    assert _pass_on(waiting) == t
+    taken, clear = ObstacleEstimate(True, 4.0), ObstacleEstimate(False)
+    while plain.passing:  # without a lane reading the pass ends where the in-path sightings put its end
+        t += dt
+        plain.update(clear, v, t)
+        waiting.update(clear, v, t, taken)  # the next group of a blocked lane, in the car's lane ahead
+    assert waiting.passing  # the lane is taken: the pass goes on
+    for i in range(100):  # 20 m on, whatever the (poorly read) distance, as long as the lane reads taken
+        t += dt
+        waiting.update(clear, v, t, ObstacleEstimate(True, 30.0 if i % 2 else 2.0))
+    assert waiting.passing
+    last = waiting.odometer_m
+    while waiting.passing:  # read clear: the pass ends lane_wait_m farther
+        t += dt
+        waiting.update(clear, v, t, clear)
+    assert waiting.odometer_m - last == pytest.approx(cfg.lane_wait_m, abs=v * dt)
+    plain.update(clear, v, t + dt, taken)  # once a pass is over a lane reading starts none: the in-path sightings do that
+    assert not plain.passing
+    off = Arbitration(replace(cfg, lane_wait_m=0.0))  # 0: off
+    t = _pass_on(off)
+    end = off.pass_end_m
+    off.update(clear, v, t, taken)
+    assert off.pass_end_m == end
+
+
+class _LanePerception(_FakePerception):
+    """A v2 model's interface: an in-path estimate and the car's own lane, from the same frame or another."""
+
+    reads_lane = True
+
+    def __init__(self, distance_m: float, lane_m: float) -> None:
+        super().__init__(distance_m)
+        self.lane_m, self.lane_seen = lane_m, []
+        self.lane_estimate: ObstacleEstimate | None = None
+
+    def estimate(self, observation: Observation) -> ObstacleEstimate:
+        self.lane_estimate = ObstacleEstimate(math.isfinite(self.lane_m), self.lane_m)
+        self.lane_seen.append(observation)
+        return super().estimate(observation)
+
+    def lane(self, observation: Observation) -> ObstacleEstimate:
+        self.lane_seen.append(observation)
+        return ObstacleEstimate(math.isfinite(self.lane_m), self.lane_m)
+
+
+def test_held_in_the_other_lane_the_pilot_reads_its_own_lane_on_the_unmirrored_frame_and_waits_for_it() -> None:
+    arb = ArbitrationConfig(blend_s=0.0, pass_steering="hold")
+    view = _LanePerception(12.0, math.inf)
+    pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=_SideSteering(), arbitration=arb)  # type: ignore[arg-type]
+    pilot.reset()
+    t = 0.0
+    for _ in range(25):  # judged standing: held on the mirrored frame
+        pilot.act(_bright_right(0.0, t))
+        t += 0.05
+    assert pilot.arbitration.passing and pilot._holding
+    view.distance_m = math.inf
+    for _ in range(10):  # out of the path, the mirrored view: the lane is read on the frame as it is
+        pilot.act(_bright_right(4.0, t))
+        t += 0.05
+    assert _mirrored(view.seen[-1]) and not _mirrored(view.lane_seen[-1]) and pilot.lane_reading == ObstacleEstimate(False)
+    view.lane_m = 20.0  # the next obstacle in the car's lane, 20 m on
+    for _ in range(120):  # 24 m on: the in-path sightings alone ended the pass 21 m from where the box was judged
+        pilot.act(_bright_right(4.0, t))
+        t += 0.05
+    assert pilot.arbitration.passing and pilot._holding and pilot.lane_reading == ObstacleEstimate(True, 20.0)
+    assert not _mirrored(view.lane_seen[-1])
+    old = CameraAvoidingPilot(_FakeSteering(0.1), _FakePerception(12.0), lane=_SideSteering(), arbitration=arb)  # type: ignore[arg-type]
+    old.reset()
+    for i in range(25):
+        old.act(_bright_right(0.0, 0.05 * i))
+    assert old.arbitration.passing and old.lane_reading is None  # a perception without a lane head: nothing read
+
+
 def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(MissingFileError, match=PILOT_CARD):
         PilotCard.read(tmp_path / PILOT_CARD)
@@ -359,6 +447,11 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     write_pilot_card(tmp_path, lane=True, pass_perception=True)
     card = PilotCard.read(tmp_path / PILOT_CARD)
     assert card.pass_perception == "pass_perception" and card.arbitration.pass_perception_from == "pass"
+    assert card.arbitration.lane_wait_m == ArbitrationConfig().lane_wait_m == 4.5  # the current version waits for the lane
+    v6 = json.loads((tmp_path / PILOT_CARD).read_text())
+    del v6["arbitration"]["lane_wait_m"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v6, "format_version": 6}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.lane_wait_m == 0.0  # a version-6 card: no such wait
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
@@ -377,6 +470,7 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "arbitration": {"pass_steering": "swerve"}}, "pass_steering"),
         ({**raw, "arbitration": {"stopped_lead_mps": 1.0}}, "stopped_lead_mps"),
         ({**raw, "arbitration": {"return_m": -1.0}}, "return_m"),
+        ({**raw, "arbitration": {"lane_wait_m": -5.0}}, "lane_wait_m"),
         ({**raw, "arbitration": {"pass_perception_from": "now"}}, "pass_perception_from"),
         ({**raw, "pass_perception": "../perc"}, "'pass_perception'"),
     ):
@@ -410,8 +504,10 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     assert res["rows"] >= 35 and (tmp_path / "rec" / "obstacles.csv").exists()
     x = np.zeros((8, 3, 80, 160), np.uint8)
     y = np.array([[i % 2, 0.5] for i in range(8)], np.float32)
-    net, _ = P.train(x, y, epochs=1, progress=False)
-    P.save(net, P.PerceptionCard(threshold=0.9), tmp_path / "perc")
+    net, _ = P.train(x, y, epochs=1, progress=False)  # path labels only: an obstacle-net-v1
+    with pytest.raises(ValueError, match="obstacle-net-v1"):
+        P.save(net, P.PerceptionCard(threshold=0.9), tmp_path / "perc")
+    P.save(net, P.PerceptionCard(architecture=P.architecture_of(net), threshold=0.9), tmp_path / "perc")
     out = tmp_path / "pilot"
     rc = main(["agv", "train-pilot", str(tmp_path / "rec"), "--perception", str(tmp_path / "perc"), "--out", str(out),
                "--epochs", "1", "--workers", "0", "--lane-every", "2"])  # fmt: skip
@@ -440,8 +536,9 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     xr, yr, skipped = P.from_recordings([tmp_path / "rec"], every=1)
     assert len(xr) == len(labels) == res["rows"] and skipped == 0 and xr.shape[1:] == (3, 80, 160)
     assert np.array_equal(xr[0], P.preprocess(read_rgb(tmp_path / "rec" / next(iter(labels)))))
-    assert yr[1].tolist() == [0.0, 1.0] and yr[2].tolist() == pytest.approx([1.0, 12.0 / P.RANGE_M])
-    assert yr[4].tolist() == [0.0, 1.0] and yr[:, 0].sum() == 1  # beyond RANGE_M counts as none, as collect's
+    assert yr.shape[1] == len(P.LABEL_COLUMNS) and np.isnan(yr[:, 2:]).all()  # obstacles.csv labels the path only
+    assert yr[1, :2].tolist() == [0.0, 1.0] and yr[2, :2].tolist() == pytest.approx([1.0, 12.0 / P.RANGE_M])
+    assert yr[4, :2].tolist() == [0.0, 1.0] and yr[:, 0].sum() == 1  # beyond RANGE_M counts as none, as collect's
     assert len(P.from_recordings([tmp_path / "rec"], every=4)[0]) == (len(labels) + 3) // 4
     gt = (tmp_path / "rec" / "ground_truth.csv").read_text().splitlines()  # row 2 made 1.5 m off the lane (the expert kept to it)
     col = gt[0].split(",").index("lateral_offset_m")
@@ -450,14 +547,14 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     gt[1 + 2] = ",".join(f)
     (tmp_path / "rec" / "ground_truth.csv").write_text("\n".join(gt) + "\n")
     off_lane, y_off, _ = P.from_recordings([tmp_path / "rec"], every=1, min_offset_m=1.0)
-    assert len(off_lane) == 1 and np.array_equal(off_lane[0], xr[2]) and y_off[0].tolist() == yr[2].tolist()
+    assert len(off_lane) == 1 and np.array_equal(off_lane[0], xr[2]) and np.array_equal(y_off[0], yr[2], equal_nan=True)
     none, _, skipped = P.from_recordings([tmp_path / "rec"], skip_tracks=[2])  # the validation tracks' rows are left out
     assert len(none) == 0 and skipped == len(labels)
     with pytest.raises(MissingFileError, match="obstacles.csv"):
         P.from_recordings([tmp_path / "perc"])
 
     # ... and set-perception gives the pilot that model; its steering networks stay as they were
-    P.save(net, P.PerceptionCard(threshold=0.8), tmp_path / "perc2")
+    P.save(net, P.PerceptionCard(architecture=P.architecture_of(net), threshold=0.8), tmp_path / "perc2")
     steering = (out / "steering" / "model.safetensors").read_bytes()
     assert main(["agv", "set-perception", str(out), str(tmp_path / "perc2")]) == 0
     assert json.loads((out / "perception" / "model.json").read_text())["threshold"] == 0.8
@@ -465,7 +562,7 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     assert (out / "steering" / "model.safetensors").read_bytes() == steering and not list(out.glob(".perception*"))
     assert pilot_spec(out).build().perception.threshold == 0.8  # type: ignore[attr-defined]
     assert pilot_spec(out).build().pass_perception is None  # type: ignore[attr-defined]
-    P.save(net, P.PerceptionCard(threshold=0.7), tmp_path / "perc3")
+    P.save(net, P.PerceptionCard(architecture=P.architecture_of(net), threshold=0.7), tmp_path / "perc3")
     assert main(["agv", "set-perception", str(out), str(tmp_path / "perc3"), "--passing"]) == 0  # ... and a pass perception
     card = PilotCard.read(out / PILOT_CARD)
     assert card.pass_perception == "pass_perception" and card.raw["pass_perception_source"] == str(tmp_path / "perc3")

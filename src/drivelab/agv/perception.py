@@ -1,9 +1,11 @@
 """Obstacle perception from the center camera: is an obstacle on the car's lane ahead, and how far?
 
-A small CNN (:class:`ObstacleNet`, four strided convolutions and two heads) looks at the center
+A small CNN (:class:`ObstacleNet`, four strided convolutions and a head) looks at the center
 frame downscaled to 80×160 and outputs an in-path logit and the distance from the front bumper
-(metres / ``RANGE_M``). It is trained on frames the simulator labels itself — the same ground
-truth the recorder writes to ``obstacles.csv`` (:func:`drivelab.sim.avoidance.nearest_in_path`)
+(metres / ``RANGE_M``) — and, since ``obstacle-net-v2``, the same two for the car's own *lane*
+(:func:`drivelab.sim.avoidance.nearest_in_lane`): from the other lane, during a pass, whether the
+lane it would return to is free. It is trained on frames the simulator labels itself — the same
+ground truth the recorder writes to ``obstacles.csv`` (:func:`drivelab.sim.avoidance.nearest_in_path`)
 — collected from the avoiding expert's drives over training tracks and scenario seeds, with
 steering noise so that the car is not always centred. :class:`PerceptionEstimator` is the
 :class:`drivelab.driving.agv.ObstacleEstimator` the warning logic runs on.
@@ -31,29 +33,37 @@ from drivelab.driving.agv import ObstacleEstimate
 from drivelab.driving.loop import BasePart, Step, drive
 from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
 from drivelab.errors import FileFormatError, MissingFileError
-from drivelab.sim.avoidance import nearest_in_path
+from drivelab.sim.avoidance import nearest_in_lane, nearest_in_path
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Scenario
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.types import MPH_TO_MPS, Observation
 
-ARCHITECTURE = "obstacle-net-v1"
+#: v1: in path (logit, distance); v2 adds the car's lane (logit, distance). Both load; training makes v2
+ARCHITECTURES = {"obstacle-net-v1": 2, "obstacle-net-v2": 4}
+ARCHITECTURE = "obstacle-net-v2"
 INPUT_HW = (80, 160)
 RANGE_M = 40.0  #: farther than this counts as "no obstacle in the path"
 MODEL_FILE, CARD_FILE = "model.safetensors", "model.json"
+#: label columns: in path (0/1), its distance / RANGE_M, in the car's lane (0/1; nan: not labelled), its distance / RANGE_M,
+#: in the other lane (0/1; nan: not labelled), its distance / RANGE_M — the car's lane on the mirrored frame
+LABEL_COLUMNS = ("in_path", "path_distance", "in_lane", "lane_distance", "in_other_lane", "other_lane_distance")
 
 
 class ObstacleNet(nn.Module):
-    """uint8-range RGB (N, 3, 80, 160) -> (N, 2): in-path logit, distance / RANGE_M."""
+    """uint8-range RGB (N, 3, 80, 160) -> (N, outputs): in-path logit, distance / RANGE_M [, in-lane logit, distance / RANGE_M]."""
 
-    def __init__(self) -> None:
+    def __init__(self, outputs: int = 4) -> None:
         super().__init__()
+        if outputs not in ARCHITECTURES.values():
+            raise ValueError(f"ObstacleNet outputs must be one of {sorted(set(ARCHITECTURES.values()))}, got {outputs}")
+        self.outputs = outputs
         ch = (3, 16, 32, 48, 64)
         layers: list[nn.Module] = []
         for a, b in zip(ch[:-1], ch[1:], strict=True):
             layers += [nn.Conv2d(a, b, 3, stride=2, padding=1), nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
         self.features = nn.Sequential(*layers)  # -> (64, 5, 10)
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(64 * 5 * 10, 64), nn.ReLU(inplace=True), nn.Linear(64, 2))
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(64 * 5 * 10, 64), nn.ReLU(inplace=True), nn.Linear(64, outputs))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.features(x / 127.5 - 1.0))
@@ -75,9 +85,20 @@ class _Collect(BasePart):
         if step.index % self.every:
             return
         sim, gt = step.sim, step.gt
-        o = nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle, max_distance_m=RANGE_M) if sim.scenario.obstacles else None
         self.x.append(preprocess(step.observation.frame("center")))
-        self.y.append((0.0, 1.0) if o is None else (1.0, max(o.distance_m, 0.0) / RANGE_M))
+        if not sim.scenario.obstacles:
+            self.y.append((0.0, 1.0) * 3)
+            return
+        track, sc, car = sim.track, sim.scenario, sim.config.vehicle
+        path = nearest_in_path(track, sc, gt, car, max_distance_m=RANGE_M)
+        lane = nearest_in_lane(track, sc, gt, car, max_distance_m=RANGE_M)
+        other = nearest_in_lane(track, sc, gt, car, max_distance_m=RANGE_M, other=True)
+        self.y.append((*_label(path), *_label(lane), *_label(other)))
+
+
+def _label(o: object | None) -> tuple[float, float]:
+    """(1, distance / RANGE_M) for an obstacle (an :class:`~drivelab.sim.avoidance.ObstacleAhead`), (0, 1) for none."""
+    return (0.0, 1.0) if o is None else (1.0, max(o.distance_m, 0.0) / RANGE_M)  # type: ignore[attr-defined]
 
 
 def collect(
@@ -92,7 +113,8 @@ def collect(
     avoid: bool = True,
     max_seconds: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 2) float32 labels.
+    """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 6) float32 labels
+    (:data:`LABEL_COLUMNS`).
 
     ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them);
     ``max_seconds`` caps each drive (simulated s; None: the route at 4 m/s and 5 s more).
@@ -122,7 +144,8 @@ def from_recordings(
     tracks of the threshold); ``min_offset_m`` > 0 keeps only rows where the car was at least that
     far from its lane center (``ground_truth.csv``): the poses after a swerve, without the pilot's
     own approaches in the lane, which the expert's drives already cover. Returns (N, 3, 80, 160)
-    uint8, (N, 2) float32 labels as :func:`collect`'s, and the number of rows skipped for their track.
+    uint8, (N, 6) float32 labels as :func:`collect`'s — the lane columns nan: ``obstacles.csv`` labels the path
+    only, and training leaves them out — and the number of rows skipped for their track.
     """
     from tqdm import tqdm
 
@@ -143,11 +166,11 @@ def from_recordings(
             elif i % every == 0 and (min_offset_m <= 0 or abs(offsets.get(os.path.basename(center), 0.0)) >= min_offset_m):
                 picked.append((resolve_image(center, Path(folder)), lab))
     x = np.empty((len(picked), 3, *INPUT_HW), np.uint8)
-    y = np.empty((len(picked), 2), np.float32)
+    y = np.full((len(picked), len(LABEL_COLUMNS)), np.nan, np.float32)
     for n, (path, lab) in enumerate(tqdm(picked, unit="frame", desc="reading recordings", disable=not progress)):
         x[n] = preprocess(read_rgb(path))
         d = float(lab["distance_m"])  # type: ignore[arg-type]
-        y[n] = (1.0, max(d, 0.0) / RANGE_M) if lab["in_path"] and d <= RANGE_M else (0.0, 1.0)
+        y[n, :2] = (1.0, max(d, 0.0) / RANGE_M) if lab["in_path"] and d <= RANGE_M else (0.0, 1.0)
     return x, y, skipped
 
 
@@ -168,6 +191,7 @@ class PerceptionCard:
     input_hw: tuple[int, int] = INPUT_HW
     range_m: float = RANGE_M
     threshold: float = 0.5
+    lane_threshold: float = 0.5  #: the in-lane probability above which the car's lane counts as occupied (v2)
     train_tracks: tuple[int, ...] = ()
     train_scenarios: tuple[str, ...] = ()
     train_seeds: tuple[int, ...] = ()
@@ -178,6 +202,9 @@ class PerceptionCard:
     seconds: float = 0.0
     val_accuracy: float = 0.0
     val_distance_mae_m: float = 0.0
+    val_lane_accuracy: float | None = None  #: v2: the lane head's, on the validation frames that have lane labels
+    val_lane_distance_mae_m: float | None = None
+    val_lane_mirrored_accuracy: float | None = None  #: v2: the lane head's on the mirrored validation frames (the other lane's label)
     calibration: dict | None = None  #: how ``threshold`` was chosen (validation tracks and seeds, the table); None: not calibrated
 
 
@@ -192,13 +219,23 @@ def train(
     progress: bool = True,
     pos_weight: float | None = None,
     near_m: float = 15.0,
+    lane: bool = True,
 ) -> tuple[ObstacleNet, dict[str, float]]:
     """Fit an :class:`ObstacleNet` (BCE on in-path + smooth L1 on distance for in-path samples); 10 % held out for the figures.
 
     ``pos_weight`` weighs the in-path samples in the BCE (default: negatives / positives in the
     training split, so that the rarer class is not ignored); distances within ``near_m`` (where
     the warning decides) count three times in the distance loss. The figures also give the
-    distance error within ``near_m`` and the in-path precision and recall.
+    distance error within ``near_m`` and the in-path precision and recall. Labels with 6 columns
+    (:data:`LABEL_COLUMNS`) train the lane head the same way, on the rows whose lane labels are not nan, at half
+    the path's weight (the path is what the warning and the speed run on); 2 columns or ``lane=False``: an
+    ``obstacle-net-v1`` (no lane head), trained exactly as before the lane head existed.
+
+    Half of each batch's lane-labelled rows are mirrored for the lane head, with the other lane's label: the mirrored
+    frame of a car in its lane is a car in the other lane, and the expert's drives show the car there only while it
+    passes something in its own lane — trained on those alone, the head read the lane as taken whenever the car was in
+    the other lane (traced). The path head trains on the frames as they are (its label does not change under the
+    mirror, but the pilot's measured perceptions never saw one).
     """
     from tqdm import tqdm
 
@@ -208,14 +245,37 @@ def train(
     order = torch.randperm(n, generator=g).numpy()
     n_val = max(n // 10, 1)
     val, tr = order[:n_val], order[n_val:]
-    net = ObstacleNet()
+    cols = len(LABEL_COLUMNS)
+    if y.ndim != 2 or y.shape[1] not in (2, cols) or len(y) != n:
+        raise ValueError(f"labels must be (N, 2) or (N, {cols}) for {n} frames, got {y.shape}")
+    lane = lane and y.shape[1] == cols
+    y = y[:, :2] if not lane else y
+    if not lane:  # nan lane labels: no row trains a lane head, and none is built
+        y = np.concatenate([y, np.full((n, cols - 2), np.nan, np.float32)], axis=1)
+    net = ObstacleNet(4 if lane else 2)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
-    if pos_weight is None:
-        pos = float((yt[tr, 0] > 0.5).sum())
-        pos_weight = (len(tr) - pos) / max(pos, 1.0)
-    pw = torch.tensor(float(pos_weight))
+    labelled = ~torch.isnan(yt[:, 2])  # rows with a lane label
+
+    def balance(col: int, rows: torch.Tensor) -> torch.Tensor:
+        pos = float((yt[rows, col] > 0.5).sum())
+        return torch.tensor((len(rows) - pos) / max(pos, 1.0))
+
+    trt = torch.from_numpy(tr)
+    pw = torch.tensor(float(pos_weight)) if pos_weight is not None else balance(0, trt)
+    pw_lane = balance(2, trt[labelled[trt]]) if bool(labelled[trt].any()) else torch.tensor(1.0)
     near = near_m / RANGE_M
+
+    def head_loss(out: torch.Tensor, yb: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """BCE on the logit (column 0) + the near-weighted smooth L1 on the distance (column 1) of the positives."""
+        loss = nn.functional.binary_cross_entropy_with_logits(out[:, 0], yb[:, 0], pos_weight=weight)
+        m = yb[:, 0] > 0.5
+        if m.any():
+            w = 1.0 + 2.0 * (yb[m, 1] <= near).float()
+            d = nn.functional.smooth_l1_loss(out[m, 1], yb[m, 1], beta=0.05, reduction="none")
+            loss = loss + 4.0 * (w * d).sum() / w.sum()
+        return loss
+
     t0 = time.monotonic()
     steps = epochs * math.ceil(len(tr) / batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps)
@@ -229,14 +289,17 @@ def train(
             xb = xt[idx].float()
             if torch.rand(1, generator=g).item() < 0.5:  # brightness jitter
                 xb = (xb * (0.7 + 0.6 * torch.rand(len(idx), 1, 1, 1, generator=g))).clamp(0, 255)
-            yb = yt[idx]
+            yb = yt[idx].clone()
+            lab = labelled[idx]
+            # mirrored: the other lane's label is the car's lane's (no draw without a lane head: v1 trains as it did)
+            flip = lab & (torch.rand(len(idx), generator=g) < 0.5) if lane else torch.zeros_like(lab)
+            if flip.any():
+                xb[flip] = xb[flip].flip(-1)
+                yb[flip, 2:4] = yb[flip, 4:6]
             out = net(xb)
-            loss = nn.functional.binary_cross_entropy_with_logits(out[:, 0], yb[:, 0], pos_weight=pw)
-            m = yb[:, 0] > 0.5
-            if m.any():
-                w = 1.0 + 2.0 * (yb[m, 1] <= near).float()
-                d = nn.functional.smooth_l1_loss(out[m, 1], yb[m, 1], beta=0.05, reduction="none")
-                loss = loss + 4.0 * (w * d).sum() / w.sum()
+            loss = head_loss(out[~flip, :2], yb[~flip, :2], pw) if bool((~flip).any()) else out.sum() * 0.0
+            if lab.any():
+                loss = loss + 0.5 * head_loss(out[lab, 2:4], yb[lab, 2:4], pw_lane)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -259,7 +322,18 @@ def train(
     err = (out[:, 1] - yv[:, 1]).abs() * RANGE_M
     mae = float(err[m].mean()) if m.any() else 0.0
     mn = m & (yv[:, 1] <= near)
+    lv = labelled[torch.from_numpy(val)]
+    lane_figures: dict[str, float] = {}
+    if lv.any():
+        ml = yv[lv, 2] > 0.5
+        lane_figures["val_lane_accuracy"] = float(((out[lv, 2] > 0) == ml).float().mean())
+        lane_figures["val_lane_distance_mae_m"] = float(((out[lv, 3] - yv[lv, 3]).abs() * RANGE_M)[ml].mean()) if ml.any() else 0.0
+        rows = torch.from_numpy(val)[lv]
+        with torch.no_grad():  # the mirrored frames, against the other lane's label
+            mir = torch.cat([net(xt[rows[i : i + 256]].float().flip(-1)) for i in range(0, len(rows), 256)])
+        lane_figures["val_lane_mirrored_accuracy"] = float(((mir[:, 2] > 0) == (yt[rows, 4] > 0.5)).float().mean())
     return net, {
+        **lane_figures,
         "val_accuracy": acc,
         "val_precision": float((pred & m).sum() / max(int(pred.sum()), 1)),
         "val_recall": float((pred & m).sum() / max(int(m.sum()), 1)),
@@ -271,11 +345,18 @@ def train(
     }
 
 
+def architecture_of(net: ObstacleNet) -> str:
+    """The card's ``architecture`` for a network: v1 without the lane head, v2 with it."""
+    return next(a for a, n in ARCHITECTURES.items() if n == net.outputs)
+
+
 def save(net: ObstacleNet, card: PerceptionCard, folder: str | os.PathLike[str]) -> None:
     from safetensors.torch import save_file
 
     from drivelab._io import atomic_write_text
 
+    if card.architecture != architecture_of(net):
+        raise ValueError(f"the card says {card.architecture!r}, the network is an {architecture_of(net)!r}")
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / f".{MODEL_FILE}.tmp"
@@ -295,9 +376,9 @@ def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
         raw = json.loads((p / CARD_FILE).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise FileFormatError(p / CARD_FILE, f"not valid JSON ({e})") from None
-    if not isinstance(raw, dict) or raw.get("architecture") != ARCHITECTURE:
+    if not isinstance(raw, dict) or raw.get("architecture") not in ARCHITECTURES:
         got = raw.get("architecture") if isinstance(raw, dict) else raw
-        raise FileFormatError(p / CARD_FILE, f"architecture {got!r}; this drivelab reads {ARCHITECTURE!r}")
+        raise FileFormatError(p / CARD_FILE, f"architecture {got!r}; this drivelab reads {sorted(ARCHITECTURES)}")
     known = {f.name for f in fields(PerceptionCard)}
     if set(raw) - known:
         raise FileFormatError(p / CARD_FILE, f"unknown fields {sorted(set(raw) - known)}; known: {sorted(known)}")
@@ -305,45 +386,75 @@ def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
         card = PerceptionCard(**{**raw, "input_hw": tuple(raw["input_hw"])})
     except (TypeError, KeyError) as e:
         raise FileFormatError(p / CARD_FILE, f"a field is missing or invalid ({e})") from None
-    if not 0.0 < float(card.threshold) < 1.0:
-        raise FileFormatError(p / CARD_FILE, f"field 'threshold' must be in (0, 1), got {card.threshold!r}")
+    for k in ("threshold", "lane_threshold"):
+        if not isinstance(getattr(card, k), int | float) or not 0.0 < float(getattr(card, k)) < 1.0:
+            raise FileFormatError(p / CARD_FILE, f"field {k!r} must be in (0, 1), got {getattr(card, k)!r}")
     for k in ("train_tracks", "train_scenarios", "train_seeds", "train_recordings"):
         card = PerceptionCard(**{**asdict(card), k: tuple(getattr(card, k))})
-    net = ObstacleNet()
-    net.load_state_dict(load_file(str(p / MODEL_FILE)))
+    net = ObstacleNet(ARCHITECTURES[card.architecture])
+    try:
+        net.load_state_dict(load_file(str(p / MODEL_FILE)))
+    except (RuntimeError, OSError) as e:  # a weights file of another architecture, or not safetensors
+        raise FileFormatError(p / MODEL_FILE, f"not the weights of a {card.architecture} ({str(e).splitlines()[0]})") from None
     net.eval()
     return net, card
 
 
 class PerceptionEstimator:
-    """The camera model as the warning's estimator (center camera only, no ground truth)."""
+    """The camera model as the warning's estimator (center camera only, no ground truth).
+
+    A v2 model also reads the car's own lane: :attr:`lane_estimate` is that head's estimate of the frame
+    :meth:`estimate` last looked at (None for a v1 model), :meth:`lane` the same for another frame.
+    """
 
     cameras: tuple[str, ...] = ("center",)
 
-    def __init__(self, folder: str | os.PathLike[str] | None = None, net: ObstacleNet | None = None, threshold: float = 0.5) -> None:
+    def __init__(
+        self,
+        folder: str | os.PathLike[str] | None = None,
+        net: ObstacleNet | None = None,
+        threshold: float = 0.5,
+        lane_threshold: float = 0.5,
+    ) -> None:
         if net is None:
             if folder is None:
                 raise ValueError("give a model folder or a network")
             net, card = load(folder)
-            threshold = card.threshold
-        self.net, self.threshold = net, threshold
+            threshold, lane_threshold = card.threshold, card.lane_threshold
+        self.net, self.threshold, self.lane_threshold = net, threshold, lane_threshold
+        self.reads_lane = net.outputs == 4
+        self.lane_estimate: ObstacleEstimate | None = None
         torch.set_num_threads(1)
 
     def reset(self) -> None:
-        pass
+        self.lane_estimate = None
+
+    def _outputs(self, observation: Observation) -> list[float]:
+        x = torch.from_numpy(preprocess(observation.frame("center"))[None]).float()
+        with torch.no_grad():
+            return self.net(x)[0].tolist()
+
+    @staticmethod
+    def _thresholded(logit: float, distance: float, threshold: float) -> ObstacleEstimate:
+        p = float(torch.sigmoid(torch.tensor(logit)))  # float32, as the threshold was calibrated on
+        return ObstacleEstimate(True, max(distance * RANGE_M, 0.0), p) if p >= threshold else ObstacleEstimate(False, math.inf, p)
 
     def raw(self, observation: Observation) -> tuple[float, float]:
         """(in-path probability, distance m) before the threshold."""
-        x = torch.from_numpy(preprocess(observation.frame("center"))[None]).float()
-        with torch.no_grad():
-            out = self.net(x)[0]
-        return float(torch.sigmoid(out[0])), max(float(out[1]) * RANGE_M, 0.0)
+        out = self._outputs(observation)
+        return float(torch.sigmoid(torch.tensor(out[0]))), max(out[1] * RANGE_M, 0.0)
 
     def estimate(self, observation: Observation) -> ObstacleEstimate:
-        p, d = self.raw(observation)
-        if p < self.threshold:
-            return ObstacleEstimate(False, math.inf, p)
-        return ObstacleEstimate(True, d, p)
+        out = self._outputs(observation)
+        self.lane_estimate = self._thresholded(out[2], out[3], self.lane_threshold) if self.reads_lane else None
+        return self._thresholded(out[0], out[1], self.threshold)
+
+    def lane(self, observation: Observation) -> ObstacleEstimate | None:
+        """The nearest obstacle in the car's own lane, ahead or beside (None: the model does not read the lane)."""
+        if not self.reads_lane:
+            return None
+        out = self._outputs(observation)
+        return self._thresholded(out[2], out[3], self.lane_threshold)
 
 
 # --- choosing the threshold on validation drives --------------------------------------------------

@@ -13,7 +13,9 @@ A pilot folder (kind ``agv-camera``) holds
 - ``pass_perception/`` (optional) — a second perception model, looked through from a pass's start until the
   return is over (:attr:`Arbitration.returning`): one trained on the pilot's own drives off its lane
   (``drivelab agv train-perception --recordings``), where the first one, trained on the expert's poses, sees obstacles
-  that are not there; the first stays in charge in the lane, where it misses less;
+  that are not there; the first stays in charge in the lane, where it misses less; one that also reads the car's own
+  lane (``obstacle-net-v2``) holds a pass on while that lane is taken (``lane_wait_m``: the next group of a blocked
+  lane is passed in the same go);
 - ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
@@ -64,9 +66,9 @@ from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m,
-#: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from;
-#: older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 6
+#: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from,
+#: 7 the arbitration's lane_wait_m; older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 7
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
@@ -141,12 +143,19 @@ class ArbitrationConfig:
     #: the obstacle in its path at 1-3 m and the car stood until the time limit (tuning runs: 3 such runs against 6 of ``hold``)
     pass_perception_from: str = "pass"
     return_m: float = 15.0  #: ... until the car is this far beyond the pass's end (odometer): the way back and a little more
+    #: with a perception that reads the car's own lane (obstacle-net-v2): a pass does not end while that perception, looking
+    #: at the unmirrored frame, reads the lane the car would return to as taken (an obstacle ahead or beside), and lasts
+    #: this far (odometer) beyond the last such reading — about the car's length: the reading clears once the rear reaches
+    #: the last obstacle's near edge. Returning into the next group of a blocked lane 5-25 m ahead, the car met it yawed
+    #: 20-30 deg and stood before it (7 of the 8 runs that stood, held out). Only whether, not where: read from the other
+    #: lane, its distance was 3-5 m for cones 9-18 m ahead (traced). 0: off
+    lane_wait_m: float = 4.5
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
         for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m", "hold_within_m"):
             v.positive(o, f, getattr(self, f))
-        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m"):
+        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m", "lane_wait_m"):
             v.non_negative(o, f, getattr(self, f))
         if self.stopped_lead_mps > self.min_lead_mps:
             raise ValueError(f"{o}.stopped_lead_mps ({self.stopped_lead_mps}) must not exceed min_lead_mps ({self.min_lead_mps})")
@@ -170,7 +179,9 @@ class Arbitration:
     trusted once the car swerves, when farther obstacles come into the path and the nearest seems
     to run away). A car moving faster than ``min_lead_mps`` is followed, as the expert does: the
     lane network steers and the speed cap keeps the gap; it is passed only once the fit says it
-    has stopped (below ``stopped_lead_mps``).
+    has stopped (below ``stopped_lead_mps``). A perception that reads the car's own lane holds a pass
+    on while the lane the car would return to is taken ahead (the next group of a blocked lane):
+    the expert plans one pass round both, and so does the pilot.
     """
 
     def __init__(self, config: ArbitrationConfig) -> None:
@@ -213,7 +224,9 @@ class Arbitration:
         t = t - t.mean()
         return float((t * (pos - pos.mean())).sum() / (t * t).sum())
 
-    def update(self, estimate: ObstacleEstimate, speed_mps: float, time_s: float) -> float:
+    def update(self, estimate: ObstacleEstimate, speed_mps: float, time_s: float, lane: ObstacleEstimate | None = None) -> float:
+        """One step: the in-path ``estimate`` and, from a perception that reads it, the car's own ``lane`` (read taken, it
+        keeps a pass on until ``lane_wait_m`` beyond)."""
         cfg = self.config
         dt = 0.0 if self._time_s is None else max(time_s - self._time_s, 0.0)
         self._time_s = time_s
@@ -233,6 +246,8 @@ class Arbitration:
                     if self.lead_mps < (cfg.stopped_lead_mps if self._moving else cfg.min_lead_mps):
                         self.pass_end_m = pos + cfg.pass_length_m
                     self._moving = self._moving or self.lead_mps >= cfg.min_lead_mps
+        if lane is not None and lane.in_path and self.passing and cfg.lane_wait_m > 0:
+            self.pass_end_m = max(self.pass_end_m, self.odometer_m + cfg.lane_wait_m)
         goal = 1.0 if self.passing else 0.0
         step = 1.0 if cfg.blend_s == 0 else dt / cfg.blend_s
         self.weight = min(goal, self.weight + step) if goal > self.weight else max(goal, self.weight - step)
@@ -338,6 +353,8 @@ class PilotCard:
             arb = {**arb, "pass_steering": "avoid"}
         if version < 5 and isinstance(arb, dict) and "stopped_lead_mps" not in arb:  # before the hysteresis: one threshold
             arb = {**arb, "stopped_lead_mps": arb.get("min_lead_mps", ArbitrationConfig.min_lead_mps)}
+        if version < 7 and isinstance(arb, dict) and "lane_wait_m" not in arb:  # before the lane's reading: no such wait
+            arb = {**arb, "lane_wait_m": 0.0}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration, parts["pass_perception"])  # type: ignore[arg-type]
 
@@ -398,6 +415,7 @@ class CameraAvoidingPilot:
         self.logic = WarningLogic()
         self.state = "clear"
         self.estimate = ObstacleEstimate(False)
+        self.lane_reading: ObstacleEstimate | None = None  #: the car's own lane, as read this step (None: not read)
         self._holding = self._mirror_view = False
 
     @classmethod
@@ -433,7 +451,7 @@ class CameraAvoidingPilot:
             self.pass_perception.reset()
         self.policy.reset()
         self.logic.reset()
-        self.state, self.estimate = "clear", ObstacleEstimate(False)
+        self.state, self.estimate, self.lane_reading = "clear", ObstacleEstimate(False), None
         self._holding = self._mirror_view = False
 
     def looking_through(self) -> PerceptionEstimator:
@@ -457,8 +475,15 @@ class CameraAvoidingPilot:
         # while the other lane is held, the perception looks at the mirrored frame too: there the other lane looks like
         # the car's own, as in the frames it was trained on (unmirrored, it saw obstacles in the empty other lane)
         # (from when the obstacle has left the unmirrored path: mirrored, the car still in its own lane is as unfamiliar)
-        self.estimate = self.looking_through().estimate(mirrored() if self._mirror_view and arb.passing else seen)
-        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s)
+        looking = self.looking_through()
+        mirror = self._mirror_view and arb.passing
+        self.estimate = looking.estimate(mirrored() if mirror else seen)
+        # the car's own lane, from the unmirrored frame (the mirrored one shows it as the other lane); read while a pass is on
+        lane = None
+        if arb.passing and getattr(looking, "reads_lane", False) and arb.config.lane_wait_m > 0:  # a v1 model reads no lane
+            lane = looking.lane(seen) if mirror else looking.lane_estimate
+        self.lane_reading = lane
+        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s, lane)
         mode = arb.config.pass_steering if self.lane is not None else "avoid"
         if w == 0.0:
             self._holding = self._mirror_view = False

@@ -66,6 +66,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     tp.add_argument("--max-seconds", type=float, default=600.0, help="training time cap (default 600)")
     tp.add_argument("--every", type=int, default=6, help="keep every n-th frame (default 6)")
     tp.add_argument(
+        "--no-lane",
+        action="store_true",
+        help="no head for the car's own lane (an obstacle-net-v1, trained as before it had one): the perception a pilot "
+        "looks through in its lane needs none; the pass perception's is what holds a pass while the lane is taken",
+    )
+    tp.add_argument(
         "--recordings",
         nargs="+",
         type=Path,
@@ -263,8 +269,9 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
     if args.recordings:
         x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
-    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds)
+    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds, lane=not args.no_lane)
     card = P.PerceptionCard(
+        architecture=P.architecture_of(net),
         train_tracks=tuple(args.tracks),
         train_scenarios=tuple(names),
         train_seeds=tuple(seeds),
@@ -275,6 +282,9 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         seconds=m["seconds"],
         val_accuracy=m["val_accuracy"],
         val_distance_mae_m=m["val_distance_mae_m"],
+        val_lane_accuracy=m.get("val_lane_accuracy"),
+        val_lane_distance_mae_m=m.get("val_lane_distance_mae_m"),
+        val_lane_mirrored_accuracy=m.get("val_lane_mirrored_accuracy"),
     )
     threshold, info = P.calibrate(net, args.val_tracks, names, args.val_seeds, cfg, max_false_per_km=args.max_false_per_km, max_seconds=cap)
     P.save(net, P.with_calibration(card, threshold, info), args.out)
@@ -282,6 +292,11 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         f"trained on {len(x)} frames ({m['seconds']:.0f} s): validation accuracy {m['val_accuracy']:.3f}, distance MAE "
         f"{m['val_distance_mae_m']:.2f} m; threshold {threshold} chosen on tracks {_span(args.val_tracks)}; wrote {args.out}"
     )
+    if "val_lane_accuracy" in m:
+        print(
+            f"the car's lane: validation accuracy {m['val_lane_accuracy']:.3f} ({m['val_lane_mirrored_accuracy']:.3f} mirrored), "
+            f"distance MAE {m['val_lane_distance_mae_m']:.2f} m"
+        )
     return 0
 
 
@@ -428,6 +443,11 @@ def cmd_set_perception(args: argparse.Namespace) -> int:
     atomic_write_text(args.pilot / PILOT_CARD, json.dumps(raw, indent=2))
     what = "the pass perception" if args.passing else "perception"
     print(f"{args.pilot}: {what} from {args.perception} (threshold {pc.threshold}, {pc.samples} training frames)")
+    if args.passing and P.ARCHITECTURES[pc.architecture] == 4 and card.arbitration.lane_wait_m == 0:
+        print(
+            f"note: it reads the car's own lane, but {args.pilot / PILOT_CARD} has arbitration.lane_wait_m 0 (a card from before "
+            "version 7 keeps what it was measured with); set it (default 4.5) to hold a pass while that lane reads taken"
+        )
     return 0
 
 

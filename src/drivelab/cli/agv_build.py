@@ -2,8 +2,9 @@
 
 The recipe is the nine commands of docs/agv.md ("Commands"), run in order, each in its own process:
 the avoiding expert's recording, the lane perception, the first pilot, two DAgger rounds (the pilot
-drives, the expert labels), the pass perception trained on the pilot's own drives, and its
-installation as the pilot's ``pass_perception/``. Recordings are split over ``--jobs`` processes by
+drives, the expert labels), the pass perception trained on the pilot's own drives (it reads the car's
+own lane too, which the pilot's lane wait needs; the lane perception does not), and its installation
+as the pilot's ``pass_perception/``. Recordings are split over ``--jobs`` processes by
 track, each part into its own folder. ``OUT/build.json`` (written atomically after each step) holds
 the settings and the steps done; the same command again goes on from the first step not done,
 whose partial output is removed first, so an interrupted build loses at most the step it was in.
@@ -107,8 +108,10 @@ def steps(cfg: BuildConfig, jobs: int = 2) -> list[Step]:
         argv = ("agv", "train-perception", "--out", name, "--tracks", cfg.perception_tracks, "--seeds", cfg.perception_seeds,
                 "--plain-seeds", cfg.perception_plain_seeds, "--epochs", str(cfg.perception_epochs), "--max-seconds", str(max_s),
                 "--val-tracks", cfg.val_tracks, *scenery, *drive_cap)  # fmt: skip
-        if recordings:
+        if recordings:  # the pass perception: it reads the car's own lane too (the pilot's lane wait)
             argv += ("--recordings", *recordings, "--recording-every", "1", "--recording-min-offset", "1")
+        else:  # the lane perception: the path only, as measured
+            argv += ("--no-lane",)
         return Step(name, what, (argv,), (name,))
 
     def pilot(name: str, data: tuple[str, ...], epochs: int, what: str) -> Step:

@@ -117,6 +117,33 @@ def nearest_in_path(
     return None
 
 
+def nearest_in_lane(
+    track: Track,
+    scenario: Scenario,
+    gt: GroundTruth,
+    vehicle: VehicleConfig | None = None,
+    max_distance_m: float = 60.0,
+    other: bool = False,
+    clearance_m: float = 0.5,
+) -> ObstacleAhead | None:
+    """The nearest obstacle in the car's own lane (``other``: in the other lane) ahead or beside the car (within
+    ``max_distance_m``, not yet passed), or None.
+
+    Unlike :func:`nearest_in_path` the corridor is the lane's, not the car's: from the other lane, half-way through a pass,
+    the car's own lane is what a return would meet (the next group of a blocked lane).
+    """
+    car = vehicle or VehicleConfig()
+    corridor = car.width_m / 2 + clearance_m
+    for o in obstacles_ahead(track, scenario, gt, car, clearance_m):
+        if not -car.length_m < o.distance_m <= max_distance_m:
+            continue
+        # lateral_m is relative to the car's lane center; the other lane's center lies 2 lane offsets across
+        hw = footprint_half(scenario.obstacles[o.index])[1]
+        if (abs(o.lateral_m + 2 * track.lane_offset_m) - hw < corridor) if other else o.in_lane:
+            return o
+    return None
+
+
 @dataclass(frozen=True)
 class Pass:
     """One planned manoeuvre: a plateau of lateral offset ``offset_m`` over [start_m, end_m] of travelled arc length."""
