@@ -35,6 +35,21 @@ def test_the_cap_stops_the_car_before_an_obstacle_that_stays_in_the_path() -> No
     assert pol.controls(0.5, stop=False) == (0.0, 1.0)  # at the gap: hold the brake
 
 
+def test_behind_a_moving_car_the_cap_keeps_the_experts_follow_gap() -> None:
+    cfg = SpeedPolicyConfig()
+    pol = SpeedPolicy(cfg, set_mps=4.0)
+    pol.track(ObstacleEstimate(True, 6.0), 1.8, 0.0)
+    pol.controls(1.8, stop=False)
+    assert pol.cap_mps == pytest.approx(3.0)  # a standing obstacle: 3 m gap, 1 s
+    pol.controls(1.8, stop=False, following=True)
+    assert pol.cap_mps == pytest.approx(1.0 / 1.5)  # a car: 5 m gap, 1.5 s
+    lead = 1.8
+    pol.reset()
+    pol.track(ObstacleEstimate(True, cfg.follow_gap_m + cfg.follow_time_gap_s * lead), lead, 0.0)
+    pol.controls(lead, stop=False, following=True)
+    assert pol.cap_mps == pytest.approx(lead)  # the gap that holds at the lead's speed: the expert's 5 m + 1.5 s
+
+
 def test_while_swerving_round_a_standing_obstacle_the_car_creeps_on_to_the_smaller_pass_gap() -> None:
     pol = SpeedPolicy(SpeedPolicyConfig(gap_m=3.0, pass_gap_m=1.0), set_mps=4.0)
     pol.track(ObstacleEstimate(True, 2.5), 0.0, 0.0)  # read nearer than the gap, as at an angle
@@ -160,7 +175,7 @@ def test_a_slower_car_is_followed_with_the_lane_network_and_the_next_cone_of_a_t
     v = 4.0
     lead = Arbitration(cfg)
     trace = _approach(lead, 18.0, v - 2.0, v, 4.0)  # a car at 2 m/s: the fit says it moves
-    assert lead.lead_mps == pytest.approx(2.0, abs=0.05) and not any(p for _, _, p in trace)
+    assert lead.lead_mps == pytest.approx(2.0, abs=0.05) and not any(p for _, _, p in trace) and lead.following
 
     # a long follow: the fit of a 1.6 m/s car dips to ~0.6 m/s for a while (the camera's distance drifting); it is not
     # passed (it was fitted moving), until it really stops
@@ -415,6 +430,16 @@ def test_held_in_the_other_lane_the_pilot_reads_its_own_lane_on_the_unmirrored_f
     assert old.arbitration.passing and old.lane_reading is None  # a perception without a lane head: nothing read
 
 
+def test_the_pilot_follows_a_car_the_arbitration_fitted_moving_at_the_follow_gap() -> None:
+    view = _FakePerception(7.0)  # 7 m ahead, the gap holding while the car drives at 2 m/s: the car ahead moves at 2 m/s
+    pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=_SideSteering(), arbitration=ArbitrationConfig(blend_s=0.0))  # type: ignore[arg-type]
+    pilot.reset()
+    for i in range(30):
+        pilot.act(_bright_right(2.0, 0.05 * i))
+    assert pilot.arbitration.following and not pilot.arbitration.passing
+    assert pilot.policy.cap_mps == pytest.approx((7.0 - 5.0) / 1.5)  # the follow gap, not the 3 m + 1 s before a standing one
+
+
 def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(MissingFileError, match=PILOT_CARD):
         PilotCard.read(tmp_path / PILOT_CARD)
@@ -448,6 +473,13 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     card = PilotCard.read(tmp_path / PILOT_CARD)
     assert card.pass_perception == "pass_perception" and card.arbitration.pass_perception_from == "pass"
     assert card.arbitration.lane_wait_m == ArbitrationConfig().lane_wait_m == 4.5  # the current version waits for the lane
+    assert (card.speed.follow_gap_m, card.speed.follow_time_gap_s) == (5.0, 1.5)  # ... and follows at the expert's gap
+    v7 = json.loads((tmp_path / PILOT_CARD).read_text())
+    for k in ("follow_gap_m", "follow_time_gap_s"):
+        del v7["speed"][k]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v7, "format_version": 7}))
+    old_speed = PilotCard.read(tmp_path / PILOT_CARD).speed
+    assert (old_speed.follow_gap_m, old_speed.follow_time_gap_s) == (old_speed.gap_m, old_speed.time_gap_s) == (3.0, 1.0)
     v6 = json.loads((tmp_path / PILOT_CARD).read_text())
     del v6["arbitration"]["lane_wait_m"]
     (tmp_path / PILOT_CARD).write_text(json.dumps({**v6, "format_version": 6}))
@@ -471,6 +503,7 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "arbitration": {"stopped_lead_mps": 1.0}}, "stopped_lead_mps"),
         ({**raw, "arbitration": {"return_m": -1.0}}, "return_m"),
         ({**raw, "arbitration": {"lane_wait_m": -5.0}}, "lane_wait_m"),
+        ({**raw, "speed": {"follow_time_gap_s": 0.0}}, "follow_time_gap_s"),
         ({**raw, "arbitration": {"pass_perception_from": "now"}}, "pass_perception_from"),
         ({**raw, "pass_perception": "../perc"}, "'pass_perception'"),
     ):

@@ -67,8 +67,9 @@ from drivelab.types import MPH_TO_MPS, Controls, Observation
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m,
 #: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from,
-#: 7 the arbitration's lane_wait_m; older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 7
+#: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s; older folders still load, as they
+#: were measured
+PILOT_FORMAT_VERSION = 8
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
@@ -84,7 +85,12 @@ class SpeedPolicyConfig:
     #: is judged standing too: at 1 m the held-out runs hit it in 3 of 10 (tuning runs: 0 of 10), so the default is the gap
     pass_gap_m: float = 3.0
     decel_mps2: float = 2.0  #: the cap lets the car stop within the distance left at this deceleration ...
-    time_gap_s: float = 1.0  #: ... and keeps this time gap to it (following a slower car)
+    time_gap_s: float = 1.0  #: ... and keeps this time gap to it
+    #: behind a car the arbitration has fitted moving, the gap and time gap are these, the expert's: following 3 m + 1 s
+    #: behind (4.5-5 m at 1.8 m/s), closer than the expert's drives the perception learned from, the camera lost the car
+    #: at 4.8 m and the cap lifted into it (held-out track 10033)
+    follow_gap_m: float = 5.0
+    follow_time_gap_s: float = 1.5
     hold_s: float = 0.6  #: an in-path estimate that drops out is kept this long, its distance dead-reckoned
     max_opening_mps: float = 3.0  #: the estimated distance may grow at most this fast (a lead driving away)
     kp: float = 0.1  #: throttle per mph of speed error (drive.py's)
@@ -93,7 +99,7 @@ class SpeedPolicyConfig:
 
     def __post_init__(self) -> None:
         o = "SpeedPolicyConfig"
-        for f in ("gap_m", "pass_gap_m", "decel_mps2", "time_gap_s", "max_opening_mps", "brake_gain"):
+        for f in ("gap_m", "pass_gap_m", "decel_mps2", "time_gap_s", "follow_gap_m", "follow_time_gap_s", "max_opening_mps", "brake_gain"):
             v.positive(o, f, getattr(self, f))
         for f in ("hold_s", "kp", "ki"):
             v.non_negative(o, f, getattr(self, f))
@@ -202,6 +208,11 @@ class Arbitration:
         return self.odometer_m < self.pass_end_m
 
     @property
+    def following(self) -> bool:
+        """The obstacle being approached has been fitted moving (a car to follow) and no pass is on."""
+        return self._moving and not self.passing
+
+    @property
     def returning(self) -> bool:
         """A pass is on or ended less than ``return_m`` ago (odometer): the car may still be off its lane, yawed."""
         return self.odometer_m < self.pass_end_m + self.config.return_m
@@ -285,12 +296,18 @@ class SpeedPolicy:
             self.distance_m, self._seen_s = math.inf, None
         return self.distance_m
 
-    def controls(self, speed_mps: float, stop: bool, passing: bool = False) -> tuple[float, float]:
+    def controls(self, speed_mps: float, stop: bool, passing: bool = False, following: bool = False) -> tuple[float, float]:
         """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully; ``passing``: a
-        standing obstacle is being passed (the gap is ``pass_gap_m``)."""
+        standing obstacle is being passed (the gap is ``pass_gap_m``); ``following``: a moving car (``follow_gap_m``,
+        ``follow_time_gap_s``)."""
         cfg = self.config
-        room = self.distance_m - (cfg.pass_gap_m if passing else cfg.gap_m)
-        cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / cfg.time_gap_s))
+        gap, tau = (
+            (cfg.follow_gap_m, cfg.follow_time_gap_s)
+            if following and not passing
+            else (cfg.pass_gap_m if passing else cfg.gap_m, cfg.time_gap_s)
+        )
+        room = self.distance_m - gap
+        cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / tau))
         self.cap_mps = cap
         if stop:
             return 0.0, 1.0
@@ -347,6 +364,12 @@ class PilotCard:
         spd = raw.get("speed", {})
         if version < 4 and isinstance(spd, dict) and "pass_gap_m" not in spd:  # before pass_gap_m: one gap throughout
             spd = {**spd, "pass_gap_m": spd.get("gap_m", SpeedPolicyConfig.gap_m)}
+        if version < 8 and isinstance(spd, dict):  # before the follow gap: one gap throughout (what a card says wins)
+            spd = {
+                "follow_gap_m": spd.get("gap_m", SpeedPolicyConfig.gap_m),
+                "follow_time_gap_s": spd.get("time_gap_s", SpeedPolicyConfig.time_gap_s),
+                **spd,
+            }
         speed = _settings(SpeedPolicyConfig, spd, "speed", p)
         arb = raw.get("arbitration", {})
         if version < 3 and isinstance(arb, dict) and "pass_steering" not in arb:  # before the hold: the avoiding network passed
@@ -502,7 +525,8 @@ class CameraAvoidingPilot:
         self.state = self.logic.update(self.estimate, v_mps, t_s)
         self.policy.track(self.estimate, v_mps, t_s)
         stop = self.state == "stop" and math.isfinite(self.policy.distance_m)
-        throttle, brake = self.policy.controls(v_mps, stop, passing=arb.passing and w > 0.0)
+        following = self.lane is not None and arb.following
+        throttle, brake = self.policy.controls(v_mps, stop, passing=arb.passing and w > 0.0, following=following)
         return Controls(throttle=throttle, steering=steer, brake=brake)
 
 
