@@ -139,3 +139,20 @@ def test_a_v1_perception_model_still_loads_and_reads_no_lane_a_v2_one_does(tmp_p
         (tmp_path / "v1" / P.CARD_FILE).write_text(json.dumps(bad))
         with pytest.raises(FileFormatError, match=match):
             P.load(tmp_path / "v1")
+
+
+def test_the_lane_head_learns_the_other_lanes_label_on_mirrored_frames() -> None:
+    pytest.importorskip("torch")
+    from drivelab.agv import perception as P
+
+    # the car's lane taken, the other lane free, and the frames tell which side is which (bright on the left): only
+    # mirrored training frames, labelled with the other lane, show the head a free lane on such a view
+    rng = np.random.default_rng(0)
+    x = rng.integers(0, 30, (240, 3, 80, 160), dtype=np.uint8)
+    x[:, :, :, :80] += 200
+    y = np.tile(np.array([[0.0, 1.0, 1.0, 0.25, 0.0, 1.0]], np.float32), (240, 1))
+    net, m = P.train(x, y, epochs=12, progress=False)
+    assert P.architecture_of(net) == "obstacle-net-v2"
+    assert m["val_lane_accuracy"] > 0.9 and m["val_lane_mirrored_accuracy"] > 0.9
+    v1, _ = P.train(x, y, epochs=1, progress=False, lane=False)
+    assert P.architecture_of(v1) == "obstacle-net-v1"

@@ -33,7 +33,7 @@ from drivelab.driving.agv import ObstacleEstimate
 from drivelab.driving.loop import BasePart, Step, drive
 from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
 from drivelab.errors import FileFormatError, MissingFileError
-from drivelab.sim.avoidance import nearest_in_lane, nearest_in_path
+from drivelab.sim.avoidance import ObstacleAhead, nearest_in_lane, nearest_in_path
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Scenario
 from drivelab.sim.simulator import SimConfig, Simulator
@@ -96,9 +96,9 @@ class _Collect(BasePart):
         self.y.append((*_label(path), *_label(lane), *_label(other)))
 
 
-def _label(o: object | None) -> tuple[float, float]:
-    """(1, distance / RANGE_M) for an obstacle (an :class:`~drivelab.sim.avoidance.ObstacleAhead`), (0, 1) for none."""
-    return (0.0, 1.0) if o is None else (1.0, max(o.distance_m, 0.0) / RANGE_M)  # type: ignore[attr-defined]
+def _label(o: ObstacleAhead | None) -> tuple[float, float]:
+    """(1, distance / RANGE_M) for an obstacle, (0, 1) for none."""
+    return (0.0, 1.0) if o is None else (1.0, max(o.distance_m, 0.0) / RANGE_M)
 
 
 def collect(
@@ -249,21 +249,22 @@ def train(
     if y.ndim != 2 or y.shape[1] not in (2, cols) or len(y) != n:
         raise ValueError(f"labels must be (N, 2) or (N, {cols}) for {n} frames, got {y.shape}")
     lane = lane and y.shape[1] == cols
-    y = y[:, :2] if not lane else y
     if not lane:  # nan lane labels: no row trains a lane head, and none is built
-        y = np.concatenate([y, np.full((n, cols - 2), np.nan, np.float32)], axis=1)
+        y = np.concatenate([y[:, :2], np.full((n, cols - 2), np.nan, np.float32)], axis=1)
     net = ObstacleNet(4 if lane else 2)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
     labelled = ~torch.isnan(yt[:, 2])  # rows with a lane label
 
-    def balance(col: int, rows: torch.Tensor) -> torch.Tensor:
-        pos = float((yt[rows, col] > 0.5).sum())
-        return torch.tensor((len(rows) - pos) / max(pos, 1.0))
-
     trt = torch.from_numpy(tr)
-    pw = torch.tensor(float(pos_weight)) if pos_weight is not None else balance(0, trt)
-    pw_lane = balance(2, trt[labelled[trt]]) if bool(labelled[trt].any()) else torch.tensor(1.0)
+    if pos_weight is None:
+        pos = float((yt[trt, 0] > 0.5).sum())
+        pos_weight = (len(trt) - pos) / max(pos, 1.0)
+    pw = torch.tensor(float(pos_weight))
+    # the lane head sees the car's lane's labels on half of its rows and the other lane's (mirrored) on the rest
+    rows = trt[labelled[trt]]
+    pos_lane = float(((yt[rows, 2] > 0.5).float().mean() + (yt[rows, 4] > 0.5).float().mean()) / 2) if len(rows) else 0.5
+    pw_lane = torch.tensor((1.0 - pos_lane) / max(pos_lane, 1.0 / max(len(rows), 1)))
     near = near_m / RANGE_M
 
     def head_loss(out: torch.Tensor, yb: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

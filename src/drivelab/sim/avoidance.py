@@ -80,6 +80,7 @@ class ObstacleAhead:
     in_lane: bool  #: its footprint reaches into the car's lane corridor (the car's width plus the clearance)
     speed_mps: float
     in_path: bool = False  #: its footprint reaches into the corridor ahead of the car where it is now (what a forward warning watches)
+    in_other_lane: bool = False  #: its footprint reaches into the other lane's corridor (the car's lane on a mirrored view)
 
 
 def obstacles_ahead(
@@ -97,7 +98,8 @@ def obstacles_ahead(
         rel = ob.lateral_m - track.lane_offset_m
         in_lane = abs(rel) - hw < corridor
         in_path = abs(rel - gt.lateral_offset_m) - hw < corridor
-        out.append(ObstacleAhead(i, ob.kind, ahead - hs - car.length_m / 2, rel, in_lane, ob.speed_mps, in_path))
+        in_other = abs(rel + 2 * track.lane_offset_m) - hw < corridor  # the other lane's center lies 2 lane offsets across
+        out.append(ObstacleAhead(i, ob.kind, ahead - hs - car.length_m / 2, rel, in_lane, ob.speed_mps, in_path, in_other))
     out.sort(key=lambda o: o.distance_m)
     return out
 
@@ -124,7 +126,6 @@ def nearest_in_lane(
     vehicle: VehicleConfig | None = None,
     max_distance_m: float = 60.0,
     other: bool = False,
-    clearance_m: float = 0.5,
 ) -> ObstacleAhead | None:
     """The nearest obstacle in the car's own lane (``other``: in the other lane) ahead or beside the car (within
     ``max_distance_m``, not yet passed), or None.
@@ -133,13 +134,8 @@ def nearest_in_lane(
     the car's own lane is what a return would meet (the next group of a blocked lane).
     """
     car = vehicle or VehicleConfig()
-    corridor = car.width_m / 2 + clearance_m
-    for o in obstacles_ahead(track, scenario, gt, car, clearance_m):
-        if not -car.length_m < o.distance_m <= max_distance_m:
-            continue
-        # lateral_m is relative to the car's lane center; the other lane's center lies 2 lane offsets across
-        hw = footprint_half(scenario.obstacles[o.index])[1]
-        if (abs(o.lateral_m + 2 * track.lane_offset_m) - hw < corridor) if other else o.in_lane:
+    for o in obstacles_ahead(track, scenario, gt, car):
+        if (o.in_other_lane if other else o.in_lane) and -car.length_m < o.distance_m <= max_distance_m:
             return o
     return None
 
