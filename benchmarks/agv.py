@@ -49,7 +49,10 @@ def merged(paths: list[Path]) -> list[ScenarioEvaluation]:
             ev = out.setdefault(p["pilot"], ScenarioEvaluation(p["pilot"], []))
             for r in p["runs"]:
                 kw = {k: v for k, v in r.items() if k in names}
-                kw["returns"] = [ReturnToLane(tuple(x["obstacles"]), _num(x["time_s"]), _num(x["distance_m"])) for x in r["returns"]]
+                kw["returns"] = [
+                    ReturnToLane(tuple(x["obstacles"]), _num(x["time_s"]), _num(x["distance_m"]), bool(x.get("intervened", False)))
+                    for x in r["returns"]
+                ]
                 kw["min_clearance_m"] = _num(kw["min_clearance_m"])
                 ev.runs.append(ScenarioRun(**kw))
     return list(out.values())

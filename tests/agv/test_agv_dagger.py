@@ -90,3 +90,27 @@ def test_record_with_a_pilot_says_who_drove_and_who_labelled(tmp_path: Path) -> 
     meta = json.loads((tmp_path / "drivelab.json").read_text())["recordings"][-1]
     assert res["drives"] == 1 and res["rows"] >= 14
     assert meta["pilot"] == "expert" and meta["labels"] == "expert-avoid" and meta["noise_std"] == 0.0
+
+
+def test_the_returns_after_a_pass_are_the_rows_off_the_lane_with_the_obstacle_behind_and_the_lane_clear(tmp_path: Path) -> None:
+    from drivelab.agv.record import split_passing, split_returning
+
+    record_scenarios(tmp_path / "rec", [2], ["lane_box"], [0], fps=10.0, sim_config=CFG, progress=False, cameras=("center",))
+    rows = _rows(tmp_path / "rec")
+    folder, n = split_returning(tmp_path / "rec", tmp_path / "split")
+    with open(folder / "driving_log.csv", newline="") as f:
+        back = {Path(r[0]).name for r in csv.reader(f)}
+    assert n == len(back) >= 10 and folder == tmp_path / "split" / "returning"
+    times = [(float(g["time_s"]), float(g["lateral_offset_m"]), Path(g["center"]).name in back) for _, _, g, _ in rows]
+    off = [t for t, o, _ in times if abs(o) > 1.0]
+    assert off  # the expert passed the box
+    chosen = [(t, o) for t, o, b in times if b]
+    assert all(abs(o) > 0.25 for _, o in chosen)
+    # the way back, not the way out or the plateau: after the widest offset, down to the lane
+    widest_t, widest = max(times, key=lambda x: abs(x[1]))[:2]
+    assert min(t for t, _ in chosen) >= widest_t - 0.5 and max(t for t, _ in chosen) <= max(off) + 3.0
+    assert abs(chosen[0][1]) > 0.8 * abs(widest) and abs(chosen[-1][1]) < 0.5 < abs(widest)
+    passing, _, n_pass, _ = split_passing(tmp_path / "rec", tmp_path / "split")
+    with open(passing / "driving_log.csv", newline="") as f:
+        assert back <= {Path(r[0]).name for r in csv.reader(f)}  # every return row is a passing row of the avoiding network
+    assert n_pass > n

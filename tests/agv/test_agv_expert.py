@@ -81,3 +81,37 @@ def test_a_start_just_behind_s0_does_not_read_as_past_the_stop() -> None:
     assert run.correct_stops == 1 and run.collisions == {} and run.route_completion_pct == 100.0
     # a stop scenario's route ends before the obstacles: its run goes on past it, so the stop and the wait are seen
     assert run.progress_m > run.route_m + 3.0 and res.elapsed_s >= route_time_limit_s(run.route_m, V) - 0.1
+
+
+class _OffTheRoadAfterThePass:
+    """The avoiding expert until the box is behind, then steering on out of the other lane, off the road."""
+
+    name, cameras = "off-road", ("center",)
+
+    def __init__(self, box_s_m: float) -> None:
+        self.expert, self.box_s_m = _pilot(), box_s_m
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def act(self, obs):  # noqa: ANN001, ANN201
+        c = self.expert.act(obs)
+        if obs.ground_truth.s_m > self.box_s_m + 6.0:
+            return type(c)(throttle=c.throttle, steering=-0.6, brake=0.0)  # left: away from the lane
+        return c
+
+
+def test_a_pass_the_safety_driver_ends_off_the_road_is_no_return(sim: Simulator) -> None:
+    from drivelab.driving.agv import SCENARIO_RULE, ScenarioEvaluation, ScenarioRun
+
+    lane = sim.track.lane_offset_m
+    sc = Scenario("one box", (Obstacle("box", 40.0, lane),), route_m=90.0)
+    metrics = ScenarioMetricsPart()
+    res = drive(sim, _OffTheRoadAfterThePass(40.0), laps=None, max_seconds=25.0, parts=[metrics], scenario=sc,
+                intervention=SCENARIO_RULE, progress=False)  # fmt: skip
+    assert res.interventions >= 1  # put back on its lane center: within 0.3 m, but not by itself
+    assert len(metrics.returns) == 1 and metrics.returns[0].intervened and metrics.returns[0].time_s == float("inf")
+    run = ScenarioRun("p", 0, "x", 0, 90.0, 90.0, {}, 0, 0, 1.0, metrics.returns, [], 0, 0, 90.0, 0, res.interventions)
+    o = ScenarioEvaluation("p", [run]).overall()
+    assert o["passes"] == 1 and o["passes_back_within_5s"] == 0 and o["passes_off_road"] == 1
+    assert o["interventions"] == res.interventions

@@ -430,6 +430,102 @@ def test_held_in_the_other_lane_the_pilot_reads_its_own_lane_on_the_unmirrored_f
     assert old.arbitration.passing and old.lane_reading is None  # a perception without a lane head: nothing read
 
 
+def test_a_pass_that_stands_with_the_other_lane_read_free_creeps_on_until_that_lane_reads_taken() -> None:
+    cfg = ArbitrationConfig(blend_s=0.0)
+    dt, near, free, taken = 0.05, ObstacleEstimate(True, 3.0), ObstacleEstimate(False), ObstacleEstimate(True, 5.0)
+    arb = Arbitration(cfg)
+    t = _pass_on(arb)
+    for _ in range(round(cfg.unstick_s / dt) - 2):  # standing, yawed half-way out: not yet
+        t += dt
+        arb.update(near, 0.0, t, None, free)
+    assert arb.passing and not arb.creeping
+    for _ in range(3):
+        t += dt
+        arb.update(near, 0.0, t, None, free)
+    assert arb.creeping
+    arb.update(near, 0.5, t + dt, None, None)  # moving on, the lane not read this step: still creeping
+    assert arb.creeping
+    t += 2 * dt
+    arb.update(near, 0.5, t, None, taken)  # the other lane reads taken: the pass gap holds again ...
+    assert not arb.creeping
+    for _ in range(40):  # ... and standing with it taken (a blocked road) never creeps
+        t += dt
+        arb.update(near, 0.0, t, None, taken)
+    assert not arb.creeping
+    for _ in range(25):
+        t += dt
+        arb.update(near, 0.0, t, None, free)
+    assert arb.creeping
+    for _ in range(10):  # round it: the obstacle has left the path, the creep is over
+        t += dt
+        arb.update(ObstacleEstimate(False), 1.0, t, None, free)
+    assert arb.passing and not arb.creeping
+    interrupted = Arbitration(cfg)  # the car must stand throughout the wait
+    t = _pass_on(interrupted)
+    for i in range(40):
+        t += dt
+        interrupted.update(near, 0.0 if i % 15 else 0.3, t, None, free if i % 15 else None)
+    assert not interrupted.creeping
+    off = Arbitration(replace(cfg, unstick_s=0.0))  # 0: off
+    t = _pass_on(off)
+    for _ in range(60):
+        t += dt
+        off.update(near, 0.0, t, None, free)
+    assert not off.creeping
+
+
+def test_creeping_the_cap_keeps_the_creep_gap_and_speed() -> None:
+    cfg = SpeedPolicyConfig()
+    pol = SpeedPolicy(cfg, set_mps=4.0)
+    pol.track(ObstacleEstimate(True, 3.0), 0.0, 0.0)
+    pol.controls(0.0, stop=False, passing=True)
+    assert pol.cap_mps == 0.0  # at the pass gap: it stands
+    throttle, brake = pol.controls(0.0, stop=False, passing=True, creeping=True)
+    assert throttle > 0.0 and brake == 0.0 and pol.cap_mps == cfg.creep_mps  # 2 m of room, but no faster than creep_mps
+    pol.controls(0.0, stop=False, creeping=True)
+    assert pol.cap_mps == 0.0  # no pass, no creep
+    pol.track(ObstacleEstimate(True, cfg.creep_gap_m), 0.5, 0.1)
+    assert pol.controls(0.5, stop=False, passing=True, creeping=True) == (0.0, 1.0)  # at the creep gap it stands
+
+
+class _OtherLaneFree(_LanePerception):
+    """The box ahead in the car's lane (the frame as it is) and the other lane (the mirrored frame) read free or taken."""
+
+    def __init__(self, other_taken: bool) -> None:
+        super().__init__(12.0, 12.0)
+        self.other_taken = other_taken
+
+    def lane(self, observation: Observation) -> ObstacleEstimate:
+        self.lane_seen.append(observation)
+        if _mirrored(observation):
+            return ObstacleEstimate(True, 4.0) if self.other_taken else ObstacleEstimate(False)
+        return ObstacleEstimate(True, self.lane_m)
+
+
+@pytest.mark.parametrize("other_taken", [False, True])
+def test_a_pilot_stood_half_way_round_creeps_on_only_while_the_other_lane_reads_free(other_taken: bool) -> None:
+    view = _OtherLaneFree(other_taken)
+    pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=_SideSteering(), arbitration=ArbitrationConfig(blend_s=0.0))  # type: ignore[arg-type]
+    pilot.reset()
+    t = 0.0
+    for _ in range(25):  # judged standing: the pass is on
+        pilot.act(_bright_right(0.0, t))
+        t += 0.05
+    assert pilot.arbitration.passing
+    view.distance_m = view.lane_m = 2.5  # stood at an angle, read nearer than the pass gap
+    caps = []
+    for i in range(40):
+        pilot.act(_bright_right(0.0, t + 0.05 * i))
+        caps.append(pilot.policy.cap_mps)
+    assert caps[0] == 0.0  # held at the pass gap
+    assert any(_mirrored(o) for o in view.lane_seen[-40:])  # the other lane is read on the mirrored frame
+    if other_taken:  # a blocked road: it stays
+        assert max(caps) == 0.0 and not pilot.arbitration.creeping
+    else:
+        assert pilot.arbitration.creeping and caps[-1] == SpeedPolicyConfig().creep_mps
+        assert pilot.other_lane_reading == ObstacleEstimate(False)
+
+
 def test_the_pilot_follows_a_car_the_arbitration_fitted_moving_at_the_follow_gap() -> None:
     view = _FakePerception(7.0)  # 7 m ahead, the gap holding while the car drives at 2 m/s: the car ahead moves at 2 m/s
     pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=_SideSteering(), arbitration=ArbitrationConfig(blend_s=0.0))  # type: ignore[arg-type]
@@ -484,6 +580,15 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     del v6["arbitration"]["lane_wait_m"]
     (tmp_path / PILOT_CARD).write_text(json.dumps({**v6, "format_version": 6}))
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.lane_wait_m == 0.0  # a version-6 card: no such wait
+    write_pilot_card(tmp_path, lane=True, pass_perception=True)
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.unstick_s == ArbitrationConfig().unstick_s == 1.0  # it creeps on
+    v8 = json.loads((tmp_path / PILOT_CARD).read_text())
+    del v8["arbitration"]["unstick_s"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v8, "format_version": 8}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.unstick_s == 0.0  # a version-8 card: a pass that stood, stood
+    del v8["arbitration"]["avoid_from_m"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v8, "format_version": 8}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.avoid_from_m == 20.0 != ArbitrationConfig().avoid_from_m
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not
@@ -504,6 +609,8 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "arbitration": {"return_m": -1.0}}, "return_m"),
         ({**raw, "arbitration": {"lane_wait_m": -5.0}}, "lane_wait_m"),
         ({**raw, "speed": {"follow_time_gap_s": 0.0}}, "follow_time_gap_s"),
+        ({**raw, "speed": {"creep_mps": 0.0}}, "creep_mps"),
+        ({**raw, "arbitration": {"unstick_s": -1.0}}, "unstick_s"),
         ({**raw, "arbitration": {"pass_perception_from": "now"}}, "pass_perception_from"),
         ({**raw, "pass_perception": "../perc"}, "'pass_perception'"),
     ):
@@ -543,8 +650,9 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     P.save(net, P.PerceptionCard(architecture=P.architecture_of(net), threshold=0.9), tmp_path / "perc")
     out = tmp_path / "pilot"
     rc = main(["agv", "train-pilot", str(tmp_path / "rec"), "--perception", str(tmp_path / "perc"), "--out", str(out),
-               "--epochs", "1", "--workers", "0", "--lane-every", "2"])  # fmt: skip
+               "--epochs", "1", "--workers", "0", "--lane-every", "2", "--lane-returns"])  # fmt: skip
     assert rc == 0 and (out / PILOT_CARD).exists() and (out / "steering" / "model.safetensors").exists()
+    assert PilotCard.read(out / PILOT_CARD).raw["lane_returns"] and (out / "data" / "0" / "returning").is_dir()
     assert (out / "lane" / "model.safetensors").exists() and PilotCard.read(out / PILOT_CARD).lane == "lane"
     assert json.loads((out / "perception" / "model.json").read_text())["threshold"] == 0.9
     spec = pilot_spec(out)

@@ -6,7 +6,8 @@ A pilot folder (kind ``agv-camera``) holds
 - ``steering/`` — a PilotNet model folder (``drivelab train``) cloned from the avoiding expert's
   recordings with obstacles (:func:`drivelab.agv.record.record_scenarios`): it steers around
   what blocks the lane (and, without ``lane/``, back);
-- ``lane/`` (optional) — a PilotNet cloned from the same recordings' lane-following rows only:
+- ``lane/`` (optional) — a PilotNet cloned from the same recordings' lane-following rows (and, with ``train-pilot
+  --lane-returns``, their returns to the lane after a pass: :func:`drivelab.agv.record.split_returning`):
   it drives whenever no obstacle is being passed and brings the car back to its lane center
   after a pass (see :class:`Arbitration`); on the mirrored frame, where the other lane looks like
   its own, it holds the other lane while the pass goes on (``pass_steering``);
@@ -15,7 +16,8 @@ A pilot folder (kind ``agv-camera``) holds
   (``drivelab agv train-perception --recordings``), where the first one, trained on the expert's poses, sees obstacles
   that are not there; the first stays in charge in the lane, where it misses less; one that also reads the car's own
   lane (``obstacle-net-v2``) holds a pass on while that lane is taken (``lane_wait_m``: the next group of a blocked
-  lane is passed in the same go);
+  lane is passed in the same go), and lets a pass that stood half-way round creep on while it reads the other lane
+  free (``unstick_s``);
 - ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
@@ -67,9 +69,9 @@ from drivelab.types import MPH_TO_MPS, Controls, Observation
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m,
 #: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from,
-#: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s; older folders still load, as they
-#: were measured
-PILOT_FORMAT_VERSION = 8
+#: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s, 9 the arbitration's unstick_s (and
+#: avoid_from_m 17 m, was 20) and the speed's creep_gap_m and creep_mps; older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 9
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
@@ -91,6 +93,10 @@ class SpeedPolicyConfig:
     #: at 4.8 m and the cap lifted into it (held-out track 10033)
     follow_gap_m: float = 5.0
     follow_time_gap_s: float = 1.5
+    #: a pass that has stood with the other lane read free (:attr:`Arbitration.creeping`) goes on to this gap, no faster
+    #: than ``creep_mps``: the car stood yawed half-way out, 0.1-0.2 m short of clear, and only moving on steers it round
+    creep_gap_m: float = 1.0
+    creep_mps: float = 1.0
     hold_s: float = 0.6  #: an in-path estimate that drops out is kept this long, its distance dead-reckoned
     max_opening_mps: float = 3.0  #: the estimated distance may grow at most this fast (a lead driving away)
     kp: float = 0.1  #: throttle per mph of speed error (drive.py's)
@@ -99,7 +105,8 @@ class SpeedPolicyConfig:
 
     def __post_init__(self) -> None:
         o = "SpeedPolicyConfig"
-        for f in ("gap_m", "pass_gap_m", "decel_mps2", "time_gap_s", "follow_gap_m", "follow_time_gap_s", "max_opening_mps", "brake_gain"):
+        positive = ("gap_m", "pass_gap_m", "decel_mps2", "time_gap_s", "follow_gap_m", "follow_time_gap_s", "creep_gap_m", "creep_mps")
+        for f in (*positive, "max_opening_mps", "brake_gain"):
             v.positive(o, f, getattr(self, f))
         for f in ("hold_s", "kp", "ki"):
             v.non_negative(o, f, getattr(self, f))
@@ -126,7 +133,10 @@ PASS_PERCEPTION_FROM = ("pass", "hold")
 class ArbitrationConfig:
     """When the avoiding network steers and when the lane network does."""
 
-    avoid_from_m: float = 20.0  #: in-path sightings this close are fitted ...
+    #: in-path sightings this close are fitted ... (20 m until card version 9: from 19-20 m the camera's distances to a
+    #: car moving at 2 m/s fell by 0.4 m/s, and the first fit judged it standing; passed, it was hit on the way back in 4
+    #: of 20 held-out runs once the lane network had learned to come back quickly)
+    avoid_from_m: float = 17.0
     judge_s: float = 1.0  #: ... for this long; a standing obstacle then hands the steering to the avoiding network ...
     min_lead_mps: float = 0.8  #: ... (slower than this, by the fit: standing; faster: a car to follow, the lane network keeps steering)
     #: a car once fitted faster than ``min_lead_mps`` is judged standing (to be passed) only when the fit drops below this:
@@ -156,12 +166,20 @@ class ArbitrationConfig:
     #: 20-30 deg and stood before it (7 of the 8 runs that stood, held out). Only whether, not where: read from the other
     #: lane, its distance was 3-5 m for cones 9-18 m ahead (traced). 0: off
     lane_wait_m: float = 4.5
+    #: with a perception that reads lanes: a pass whose car has stood this long (below :data:`STAND_MPS`) while that
+    #: perception read the *other* lane free (its lane head on the mirrored frame) on every frame creeps on
+    #: (:attr:`Arbitration.creeping`, the speed's ``creep_gap_m``) until the other lane reads taken, the obstacle is no
+    #: longer sighted in the path (the car is round it) or the pass ends.
+    #: Swerving late round a box set toward the other lane, the car stood yawed ~20 deg, 0.1-0.2 m short of clear, the
+    #: pass gap holding it 3.7 m before the box until the time limit (held out: 3 of the 4 runs that stood); the other
+    #: lane read 0.04 there, and 0.94-1.00 before a blocked road, where the car must stay. 0: off
+    unstick_s: float = 1.0
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
         for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m", "hold_within_m"):
             v.positive(o, f, getattr(self, f))
-        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m", "lane_wait_m"):
+        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m", "lane_wait_m", "unstick_s"):
             v.non_negative(o, f, getattr(self, f))
         if self.stopped_lead_mps > self.min_lead_mps:
             raise ValueError(f"{o}.stopped_lead_mps ({self.stopped_lead_mps}) must not exceed min_lead_mps ({self.min_lead_mps})")
@@ -173,6 +191,10 @@ class ArbitrationConfig:
             )
         if self.judge_s > self.lead_window_s:
             raise ValueError(f"ArbitrationConfig.judge_s ({self.judge_s}) must not exceed lead_window_s ({self.lead_window_s})")
+
+
+#: a car slower than this stands (for :attr:`ArbitrationConfig.unstick_s`)
+STAND_MPS = 0.1
 
 
 class Arbitration:
@@ -187,7 +209,8 @@ class Arbitration:
     lane network steers and the speed cap keeps the gap; it is passed only once the fit says it
     has stopped (below ``stopped_lead_mps``). A perception that reads the car's own lane holds a pass
     on while the lane the car would return to is taken ahead (the next group of a blocked lane):
-    the expert plans one pass round both, and so does the pilot.
+    the expert plans one pass round both, and so does the pilot. A pass that stands while the other lane reads free
+    creeps on (``unstick_s``).
     """
 
     def __init__(self, config: ArbitrationConfig) -> None:
@@ -202,6 +225,8 @@ class Arbitration:
         self._seen: list[tuple[float, float]] = []  # (time s, position in odometer m) of the current obstacle
         self._moving = False  # the current obstacle has been fitted faster than min_lead_mps
         self._time_s: float | None = None
+        self._stood_free_s = 0.0  # how long the car has stood in this pass with the other lane read free
+        self.creeping = False  #: the pass stood with the other lane read free, and creeps on (the speed's creep gap)
 
     @property
     def passing(self) -> bool:
@@ -235,9 +260,17 @@ class Arbitration:
         t = t - t.mean()
         return float((t * (pos - pos.mean())).sum() / (t * t).sum())
 
-    def update(self, estimate: ObstacleEstimate, speed_mps: float, time_s: float, lane: ObstacleEstimate | None = None) -> float:
-        """One step: the in-path ``estimate`` and, from a perception that reads it, the car's own ``lane`` (read taken, it
-        keeps a pass on until ``lane_wait_m`` beyond)."""
+    def update(
+        self,
+        estimate: ObstacleEstimate,
+        speed_mps: float,
+        time_s: float,
+        lane: ObstacleEstimate | None = None,
+        other_lane: ObstacleEstimate | None = None,
+    ) -> float:
+        """One step: the in-path ``estimate`` and, from a perception that reads them, the car's own ``lane`` (read taken,
+        it keeps a pass on until ``lane_wait_m`` beyond) and the ``other_lane`` (read free while the pass stands, the car
+        creeps on; None: not read this step)."""
         cfg = self.config
         dt = 0.0 if self._time_s is None else max(time_s - self._time_s, 0.0)
         self._time_s = time_s
@@ -259,10 +292,22 @@ class Arbitration:
                     self._moving = self._moving or self.lead_mps >= cfg.min_lead_mps
         if lane is not None and lane.in_path and self.passing and cfg.lane_wait_m > 0:
             self.pass_end_m = max(self.pass_end_m, self.odometer_m + cfg.lane_wait_m)
+        self._unstick(speed_mps, dt, other_lane)
         goal = 1.0 if self.passing else 0.0
         step = 1.0 if cfg.blend_s == 0 else dt / cfg.blend_s
         self.weight = min(goal, self.weight + step) if goal > self.weight else max(goal, self.weight - step)
         return self.weight
+
+    def _unstick(self, speed_mps: float, dt: float, other_lane: ObstacleEstimate | None) -> None:
+        cfg = self.config
+        taken = other_lane is not None and other_lane.in_path
+        if not self.passing or cfg.unstick_s == 0 or taken or (self.creeping and not self.sighted):
+            # the other lane taken, or the obstacle out of the path (the car is round it): the pass gap holds again
+            self._stood_free_s, self.creeping = 0.0, False
+        elif not self.creeping:
+            standing_free = other_lane is not None and speed_mps < STAND_MPS
+            self._stood_free_s = self._stood_free_s + dt if standing_free else 0.0
+            self.creeping = self._stood_free_s >= cfg.unstick_s
 
 
 class SpeedPolicy:
@@ -296,18 +341,22 @@ class SpeedPolicy:
             self.distance_m, self._seen_s = math.inf, None
         return self.distance_m
 
-    def controls(self, speed_mps: float, stop: bool, passing: bool = False, following: bool = False) -> tuple[float, float]:
+    def controls(
+        self, speed_mps: float, stop: bool, passing: bool = False, following: bool = False, creeping: bool = False
+    ) -> tuple[float, float]:
         """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully; ``passing``: a
-        standing obstacle is being passed (the gap is ``pass_gap_m``); ``following``: a moving car (``follow_gap_m``,
-        ``follow_time_gap_s``)."""
+        standing obstacle is being passed (the gap is ``pass_gap_m``; ``creeping`` too: ``creep_gap_m``, at most
+        ``creep_mps``); ``following``: a moving car (``follow_gap_m``, ``follow_time_gap_s``)."""
         cfg = self.config
-        gap, tau = (
-            (cfg.follow_gap_m, cfg.follow_time_gap_s)
-            if following and not passing
-            else (cfg.pass_gap_m if passing else cfg.gap_m, cfg.time_gap_s)
-        )
+        creeping = creeping and passing
+        if following and not passing:
+            gap, tau = cfg.follow_gap_m, cfg.follow_time_gap_s
+        else:
+            gap, tau = (cfg.creep_gap_m if creeping else cfg.pass_gap_m if passing else cfg.gap_m), cfg.time_gap_s
         room = self.distance_m - gap
         cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / tau))
+        if creeping:
+            cap = min(cap, cfg.creep_mps)
         self.cap_mps = cap
         if stop:
             return 0.0, 1.0
@@ -378,6 +427,8 @@ class PilotCard:
             arb = {**arb, "stopped_lead_mps": arb.get("min_lead_mps", ArbitrationConfig.min_lead_mps)}
         if version < 7 and isinstance(arb, dict) and "lane_wait_m" not in arb:  # before the lane's reading: no such wait
             arb = {**arb, "lane_wait_m": 0.0}
+        if version < 9 and isinstance(arb, dict):  # before the creep: a pass that stood, stood; and sightings fitted from 20 m
+            arb = {"unstick_s": 0.0, "avoid_from_m": 20.0, **arb}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration, parts["pass_perception"])  # type: ignore[arg-type]
 
@@ -439,6 +490,7 @@ class CameraAvoidingPilot:
         self.state = "clear"
         self.estimate = ObstacleEstimate(False)
         self.lane_reading: ObstacleEstimate | None = None  #: the car's own lane, as read this step (None: not read)
+        self.other_lane_reading: ObstacleEstimate | None = None  #: the other lane, as read this step (None: not read)
         self._holding = self._mirror_view = False
 
     @classmethod
@@ -474,7 +526,7 @@ class CameraAvoidingPilot:
             self.pass_perception.reset()
         self.policy.reset()
         self.logic.reset()
-        self.state, self.estimate, self.lane_reading = "clear", ObstacleEstimate(False), None
+        self.state, self.estimate, self.lane_reading, self.other_lane_reading = "clear", ObstacleEstimate(False), None, None
         self._holding = self._mirror_view = False
 
     def looking_through(self) -> PerceptionEstimator:
@@ -506,7 +558,12 @@ class CameraAvoidingPilot:
         if arb.passing and getattr(looking, "reads_lane", False) and arb.config.lane_wait_m > 0:  # a v1 model reads no lane
             lane = looking.lane(seen) if mirror else looking.lane_estimate
         self.lane_reading = lane
-        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s, lane)
+        # the other lane (on the mirrored frame it is the car's own), read while a pass stands or creeps
+        other = None
+        if arb.passing and getattr(looking, "reads_lane", False) and arb.config.unstick_s > 0 and (v_mps < STAND_MPS or arb.creeping):
+            other = looking.lane_estimate if mirror else looking.lane(mirrored())
+        self.other_lane_reading = other
+        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s, lane, other)
         mode = arb.config.pass_steering if self.lane is not None else "avoid"
         if w == 0.0:
             self._holding = self._mirror_view = False
@@ -526,7 +583,8 @@ class CameraAvoidingPilot:
         self.policy.track(self.estimate, v_mps, t_s)
         stop = self.state == "stop" and math.isfinite(self.policy.distance_m)
         following = self.lane is not None and arb.following
-        throttle, brake = self.policy.controls(v_mps, stop, passing=arb.passing and w > 0.0, following=following)
+        passing = arb.passing and w > 0.0
+        throttle, brake = self.policy.controls(v_mps, stop, passing=passing, following=following, creeping=passing and arb.creeping)
         return Controls(throttle=throttle, steering=steer, brake=brake)
 
 

@@ -122,6 +122,47 @@ def record_scenarios(
 PASSING_SCENARIOS = ("lane_box", "lane_cones", "stopped_car", "lane_blocked")
 
 
+def _read_split_source(recording: str | os.PathLike[str]) -> tuple[Path, list[list[str]], dict, dict]:
+    """A recording from :func:`record_scenarios`: its folder, driving-log rows, and ground-truth and obstacle rows by image."""
+    import csv
+
+    src = Path(recording)
+    need = [src / n for n in ("driving_log.csv", "ground_truth.csv", "obstacles.csv", "drivelab.json")]
+    for p in need:
+        if not p.is_file():
+            raise MissingFileError(
+                p, f"missing: {src} is not a recording from drivelab agv record (it needs {', '.join(q.name for q in need)})"
+            )
+    with open(need[0], newline="") as f:
+        log = [r for r in csv.reader(f) if r and not r[0].startswith("center")]
+    with open(need[1], newline="") as f:
+        gt = {r["center"]: r for r in csv.DictReader(f)}
+    with open(need[2], newline="") as f:
+        ob = {r["center"]: r for r in csv.DictReader(f)}
+    for row in log:
+        if row[0] not in gt or row[0] not in ob:
+            raise FileFormatError(need[1] if row[0] not in gt else need[2], f"no row for {row[0]} of {need[0]}")
+    return src, log, gt, ob
+
+
+def _write_split(src: Path, out: Path, rows: list[list[str]]) -> Path:
+    """``rows`` of ``src``'s log as a log of their own in ``out`` (absolute image paths, ``src``'s ``drivelab.json``)."""
+    import csv
+    import io
+    import shutil
+
+    from drivelab._io import atomic_write_text
+
+    base = src.resolve()
+    absolute = [[str(base / p) if p and not Path(p).is_absolute() else p for p in row[:3]] + row[3:] for row in rows]
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(absolute)
+    atomic_write_text(out / "driving_log.csv", buf.getvalue())
+    shutil.copyfile(src / "drivelab.json", out / "drivelab.json")
+    return out
+
+
 def split_passing(
     recording: str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -139,50 +180,76 @@ def split_passing(
     Rows of ``exclude_scenarios`` go to neither.
     Returns (passing folder, rest folder, passing rows, rest rows).
     """
-    import csv
-    import io
-    import shutil
-
-    from drivelab._io import atomic_write_text
-
-    src = Path(recording)
-    need = [src / n for n in ("driving_log.csv", "ground_truth.csv", "obstacles.csv", "drivelab.json")]
-    for p in need:
-        if not p.is_file():
-            raise MissingFileError(
-                p, f"missing: {src} is not a recording from drivelab agv record (it needs {', '.join(q.name for q in need)})"
-            )
-    with open(need[0], newline="") as f:
-        log = [r for r in csv.reader(f) if r and not r[0].startswith("center")]
-    with open(need[1], newline="") as f:
-        gt = {r["center"]: r for r in csv.DictReader(f)}
-    with open(need[2], newline="") as f:
-        ob = {r["center"]: r for r in csv.DictReader(f)}
     if lane_every < 1:
         raise ValueError(f"lane_every must be >= 1, got {lane_every}")
-    base = src.resolve()
+    src, log, gt, ob = _read_split_source(recording)
     passing, rest = [], []
     for i, row in enumerate(log):
-        g, o = gt.get(row[0]), ob.get(row[0])
-        if g is None or o is None:
-            raise FileFormatError(need[1] if g is None else need[2], f"no row for {row[0]} of {need[0]}")
+        g, o = gt[row[0]], ob[row[0]]
         if o["scenario"] in exclude_scenarios:
             continue
         off = abs(float(g["lateral_offset_m"])) > offset_m
         near = o["scenario"] in PASSING_SCENARIOS and o["in_path"] == "1" and float(o["distance_m"]) < near_m
-        absolute = [str(base / p) if p and not Path(p).is_absolute() else p for p in row[:3]] + row[3:]
         if off or near:
-            passing.append(absolute)
+            passing.append(row)
         elif i % lane_every == 0:
-            rest.append(absolute)
+            rest.append(row)
     out = Path(out_dir)
-    folders = []
-    for name, rows in (("passing", passing), ("rest", rest)):
-        d = out / name
-        d.mkdir(parents=True, exist_ok=True)
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator="\n").writerows(rows)
-        atomic_write_text(d / "driving_log.csv", buf.getvalue())
-        shutil.copyfile(need[3], d / "drivelab.json")
-        folders.append(d)
-    return folders[0], folders[1], len(passing), len(rest)
+    return _write_split(src, out / "passing", passing), _write_split(src, out / "rest", rest), len(passing), len(rest)
+
+
+def split_returning(
+    recording: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    offset_m: float = 0.25,
+    clear_ahead_m: float = 25.0,
+    window_m: float = 40.0,
+    exclude_scenarios: Collection[str] = (),
+) -> tuple[Path, int]:
+    """The rows of a recording from :func:`record_scenarios` where the car comes back to its lane after a pass, as a log.
+
+    A row returns when the car is more than ``offset_m`` off its lane center, its rear has passed an obstacle of its lane
+    less than ``window_m`` ago, and nothing of its lane is beside it or within ``clear_ahead_m`` ahead (nearer, the expert
+    may stay in the other lane for the next group). The obstacles are placed again from the rows' track, scenario and
+    seed (on the default track generator, as ``drivelab agv record`` drives) and the car's pose. The lane network's other
+    rows all have the car in its lane; trained on these too it learns the way back from the other lane, where it had
+    only its lane's view to go by (from the other lane's center it steered off the road in 14 of 140 held-out runs,
+    measured). Rows of ``exclude_scenarios`` are left out.
+    Returns (folder ``out_dir/returning``, rows).
+    """
+    from drivelab.sim.avoidance import footprint_half, obstacles_ahead
+    from drivelab.sim.scenario import build_scenario
+    from drivelab.sim.simulator import GroundTruth
+    from drivelab.sim.track import Track
+    from drivelab.sim.vehicle import VehicleConfig
+
+    src, log, gt, ob = _read_split_source(recording)
+    car = VehicleConfig()
+    tracks: dict[int, Track] = {}
+    scenarios: dict[tuple[int, str, int], Scenario] = {}
+    returning, hint = [], None
+    for row in log:
+        g, o = gt[row[0]], ob[row[0]]
+        if o["scenario"] in exclude_scenarios or o["scenario"] not in PASSING_SCENARIOS:
+            continue
+        off = float(g["lateral_offset_m"])
+        if abs(off) <= offset_m:
+            continue
+        seed, key = int(g["track"]), (int(g["track"]), o["scenario"], int(o["scenario_seed"]))
+        if seed not in tracks:
+            tracks[seed] = Track.generate(seed)
+        track = tracks[seed]
+        if key not in scenarios:
+            scenarios[key], hint = build_scenario(track, key[1], key[2]), None
+        sc = scenarios[key]
+        hint, s_m, _, _, _ = track.project_point(float(g["x_m"]), float(g["y_m"]), hint)
+        num = {k: float(g[k]) for k in ("time_s", "x_m", "y_m", "yaw_rad", "speed_mps", "heading_error_rad", "lane_curvature_inv_m")}
+        pose = GroundTruth(**num, lateral_offset_m=off, s_m=s_m, progress_m=0.0, lap=0, off_road=False, collision=False,
+                           steering=0.0, throttle=0.0, brake=0.0)  # fmt: skip
+        lane = [
+            (a, 2 * footprint_half(sc.obstacles[a.index])[0] + car.length_m) for a in obstacles_ahead(track, sc, pose, car) if a.in_lane
+        ]
+        behind = any(-span - window_m <= a.distance_m < -span for a, span in lane)  # its rear beyond it: passed
+        if behind and not any(-span <= a.distance_m <= clear_ahead_m for a, span in lane):
+            returning.append(row)
+    return _write_split(src, Path(out_dir) / "returning", returning), len(returning)

@@ -145,6 +145,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="epochs of the lane network on the rows that are not passing (default 3; 0: no lane network, the avoiding "
         "network steers throughout)",
     )
+    tr.add_argument(
+        "--lane-returns",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="train the lane network on the recordings' returns to the lane after a pass too (the car off its lane, the "
+        "obstacle behind, its lane clear ahead; default on): without them it has only its lane's view to come back from "
+        "the other lane by, and it steered off the road instead in 15 of 140 held-out runs",
+    )
     tr.add_argument("--balance", type=float, default=None, metavar="KEEP", help="keep only this fraction of near-zero-steering rows")
     tr.add_argument(
         "--flip",
@@ -363,12 +371,16 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{out / LANE_DIR} exists: give --resume to continue it, or another --out")
     data, rests = list(args.data), []
     if args.oversample_passing or args.lane_epochs:
-        from drivelab.agv.record import split_passing
+        from drivelab.agv.record import split_passing, split_returning
 
         data = [] if args.oversample_passing else data
         for i, rec in enumerate(args.data):
             passing, rest, n_pass, n_rest = split_passing(rec, out / "data" / str(i), lane_every=args.lane_every, exclude_scenarios=exclude)
             rests += [rest] if n_rest else []
+            if args.lane_returns and args.lane_epochs:
+                back, n_back = split_returning(rec, out / "data" / str(i), exclude_scenarios=exclude)
+                rests += [back] if n_back else []
+                print(f"{rec}: {n_back} rows coming back to the lane after a pass, for the lane network")
             if args.oversample_passing:
                 print(f"{rec}: {n_pass} passing rows (x{args.oversample_passing}), {n_rest} others (every {args.lane_every}th)")
                 data += ([rest] if n_rest else []) + ([passing] * args.oversample_passing if n_pass else [])
@@ -392,6 +404,7 @@ def cmd_train_pilot(args: argparse.Namespace) -> int:
             "lane_every": args.lane_every,
             "exclude_scenarios": exclude,
             "lane_epochs": args.lane_epochs if lane is not None else 0,
+            "lane_returns": bool(args.lane_returns and lane is not None),
             "flip": args.flip,
             "perception_source": str(args.perception),
         },

@@ -51,6 +51,7 @@ COLLISION_PENALTY: dict[str, float] = {"stopped_car": 0.60, "parked_car": 0.60, 
 STATIC_COLLISION_PENALTY = 0.65  #: any other object (layout)
 WARN_STATES = ("clear", "warning", "stop")
 RETURN_BAND_M = 0.3  #: "back in the lane": within this of the lane center
+RETURN_TARGET_S = 5.0  #: the issue's target: back within RETURN_BAND_M this soon after each pass
 
 
 # --- the warning ------------------------------------------------------------------------------
@@ -256,8 +257,9 @@ class ReturnToLane:
     """After a pass: how long, and how far, until the car was back within 0.3 m of its lane center."""
 
     obstacles: tuple[int, ...]
-    time_s: float  #: inf: it never came back
+    time_s: float  #: inf: it never came back (by itself: a safety driver's re-centring is no return)
     distance_m: float
+    intervened: bool = False  #: the car left the road before it came back, and the safety driver put it back
 
 
 class ScenarioMetricsPart(BasePart):
@@ -306,6 +308,9 @@ class ScenarioMetricsPart(BasePart):
         if self._open is not None and abs(gt.lateral_offset_m) <= RETURN_BAND_M:
             obs, t0, p0 = self._open
             self.returns.append(ReturnToLane(obs, gt.time_s - t0, gt.progress_m - p0))
+            self._open = None
+        if step.intervention and self._open is not None:  # off the road: the re-centring that follows is not the car's
+            self.returns.append(ReturnToLane(self._open[0], math.inf, math.inf, intervened=True))
             self._open = None
         blocking = next((o for o in ahead if o.in_lane and 0.0 <= o.distance_m <= self.stop_reach_m), None)
         self._stops(gt, blocking)
@@ -401,6 +406,9 @@ class ScenarioEvaluation:
             "unnecessary_stops": sum(x.unnecessary_stops for x in r),
             "min_clearance_m": min((x.min_clearance_m for x in r), default=math.inf),
             "passes": len(rt),
+            "passes_back_within_5s": sum(1 for t in rt if t <= RETURN_TARGET_S),
+            "passes_off_road": sum(1 for x in r for y in x.returns if y.intervened),
+            "interventions": sum(x.interventions for x in r),
             "return_time_median_s": float(np.median(rt)) if rt else math.nan,
             "return_time_max_s": max(rt) if rt else math.nan,
             "return_distance_median_m": float(np.median(rd)) if rd else math.nan,
@@ -539,12 +547,14 @@ def format_or_dash(x: float | None, spec: str = ".2f") -> str:
 
 
 def agv_table(evals: Sequence[ScenarioEvaluation]) -> str:
-    """Per pilot and scenario: route completion, driving score, collisions per km by kind, stops, return, warnings."""
+    """Per pilot and scenario: route completion, driving score, collisions per km by kind, stops, return (and the passes
+    back within :data:`RETURN_TARGET_S`), the safety driver's interventions (``off road``; a pass open at one is not
+    back), warnings."""
     width = max([14] + [len(e.pilot) for e in evals])
     head = (
         f"{'scenario':>13s} {'pilot':>{width}s} {'runs':>4s} {'RC %':>6s} {'DS':>6s} {'coll.':>5s} {'coll/km by kind':>22s} "
-        f"{'stops ok/unn.':>13s} {'clear m':>7s} {'back s med/max':>14s} {'back m med/max':>14s} {'lead s med/min':>14s} "
-        f"{'missed':>6s} {'FW/km':>5s}"
+        f"{'stops ok/unn.':>13s} {'clear m':>7s} {'back s med/max':>14s} {'back m med/max':>14s} {'back<=5s':>8s} "
+        f"{'off road':>8s} {'lead s med/min':>14s} {'missed':>6s} {'FW/km':>5s}"
     )
     lines = [head, "-" * len(head)]
     scen = sorted({r.scenario for e in evals for r in e.runs}) + ["all"]
@@ -561,6 +571,7 @@ def agv_table(evals: Sequence[ScenarioEvaluation]) -> str:
                 f"{o['collisions']:5d} {per_km:>22s} {o['correct_stops']:6d}/{o['unnecessary_stops']:<6d} {f(o['min_clearance_m']):>7s} "
                 f"{f(o['return_time_median_s'], '.1f') + '/' + f(o['return_time_max_s'], '.1f'):>14s} "
                 f"{f(o['return_distance_median_m'], '.1f') + '/' + f(o['return_distance_max_m'], '.1f'):>14s} "
+                f"{str(o['passes_back_within_5s']) + '/' + str(o['passes']):>8s} {o['interventions']:8d} "
                 f"{f(o['lead_time_median_s']) + '/' + f(o['lead_time_min_s']):>14s} {o['missed']:6d} {o['false_warnings_per_km']:5.2f}"
             )
         if name != scen[-1]:
