@@ -31,6 +31,7 @@ def test_the_recipe_is_the_documented_one() -> None:
     assert dag2.parts[0][dag2.parts[0].index("--pilot") + 1] == "pilot_d1" and "--drive-seconds" not in dag2.parts[0]
     assert " ".join(perc3.parts[0][-9:]) == "--recordings dag1/0 dag1/1 dag2/0 dag2/1 --recording-every 1 --recording-min-offset 1"
     assert "--no-lane" in plan[1].parts[0] and "--no-lane" not in perc3.parts[0]  # only the pass perception reads the lane
+    assert all("--lane-returns" in plan[i].parts[0] for i in (2, 4, 6))  # every lane network learns the way back
     assert plan[-1].parts == (("agv", "set-perception", "pilot_d2", "perc3", "--passing"),)
     assert [p[p.index("--tracks") + 1] for p in steps(BuildConfig(tracks="0-2,9"), jobs=3)[0].parts] == ["0", "1", "2,9"]
     with pytest.raises(ValueError, match="BuildConfig.tracks"):

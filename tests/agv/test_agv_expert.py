@@ -83,35 +83,36 @@ def test_a_start_just_behind_s0_does_not_read_as_past_the_stop() -> None:
     assert run.progress_m > run.route_m + 3.0 and res.elapsed_s >= route_time_limit_s(run.route_m, V) - 0.1
 
 
-class _OffTheRoadAfterThePass:
-    """The avoiding expert until the box is behind, then steering on out of the other lane, off the road."""
+class _OutOfTheOtherLane:
+    """The avoiding expert until ``from_s_m``, then steering on out of the other lane, toward the road's edge."""
 
     name, cameras = "off-road", ("center",)
 
-    def __init__(self, box_s_m: float) -> None:
-        self.expert, self.box_s_m = _pilot(), box_s_m
+    def __init__(self, from_s_m: float) -> None:
+        self.expert, self.from_s_m = _pilot(), from_s_m
 
     def reset(self) -> None:
         self.expert.reset()
 
     def act(self, obs):  # noqa: ANN001, ANN201
         c = self.expert.act(obs)
-        if obs.ground_truth.s_m > self.box_s_m + 6.0:
+        if obs.ground_truth.s_m > self.from_s_m:
             return type(c)(throttle=c.throttle, steering=-0.6, brake=0.0)  # left: away from the lane
         return c
 
 
-def test_a_pass_the_safety_driver_ends_off_the_road_is_no_return(sim: Simulator) -> None:
+@pytest.mark.parametrize("from_s_m", [46.0, 34.0], ids=["after-the-box", "beside-it"])
+def test_a_pass_the_safety_driver_ends_is_no_return(sim: Simulator, from_s_m: float) -> None:
     from drivelab.driving.agv import SCENARIO_RULE, ScenarioEvaluation, ScenarioRun
 
     lane = sim.track.lane_offset_m
     sc = Scenario("one box", (Obstacle("box", 40.0, lane),), route_m=90.0)
     metrics = ScenarioMetricsPart()
-    res = drive(sim, _OffTheRoadAfterThePass(40.0), laps=None, max_seconds=25.0, parts=[metrics], scenario=sc,
+    res = drive(sim, _OutOfTheOtherLane(from_s_m), laps=None, max_seconds=25.0, parts=[metrics], scenario=sc,
                 intervention=SCENARIO_RULE, progress=False)  # fmt: skip
-    assert res.interventions >= 1  # put back on its lane center: within 0.3 m, but not by itself
+    assert res.interventions >= 1  # put back on its lane center (beside the box: just past it), but not by itself
     assert len(metrics.returns) == 1 and metrics.returns[0].intervened and metrics.returns[0].time_s == float("inf")
     run = ScenarioRun("p", 0, "x", 0, 90.0, 90.0, {}, 0, 0, 1.0, metrics.returns, [], 0, 0, 90.0, 0, res.interventions)
     o = ScenarioEvaluation("p", [run]).overall()
-    assert o["passes"] == 1 and o["passes_back_within_5s"] == 0 and o["passes_off_road"] == 1
+    assert o["passes"] == 1 and o["passes_back_within_5s"] == 0 and o["passes_intervened"] == 1
     assert o["interventions"] == res.interventions

@@ -523,6 +523,7 @@ def test_a_pilot_stood_half_way_round_creeps_on_only_while_the_other_lane_reads_
         assert max(caps) == 0.0 and not pilot.arbitration.creeping
     else:
         assert pilot.arbitration.creeping and caps[-1] == SpeedPolicyConfig().creep_mps
+        assert pilot.act(_bright_right(0.0, t + 2.0)).throttle > 0.1  # it moves on
         assert pilot.other_lane_reading == ObstacleEstimate(False)
 
 
@@ -610,6 +611,7 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
         ({**raw, "arbitration": {"lane_wait_m": -5.0}}, "lane_wait_m"),
         ({**raw, "speed": {"follow_time_gap_s": 0.0}}, "follow_time_gap_s"),
         ({**raw, "speed": {"creep_mps": 0.0}}, "creep_mps"),
+        ({**raw, "speed": {"creep_gap_m": 4.0}}, "creep_gap_m"),
         ({**raw, "arbitration": {"unstick_s": -1.0}}, "unstick_s"),
         ({**raw, "arbitration": {"pass_perception_from": "now"}}, "pass_perception_from"),
         ({**raw, "pass_perception": "../perc"}, "'pass_perception'"),
@@ -650,7 +652,7 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     P.save(net, P.PerceptionCard(architecture=P.architecture_of(net), threshold=0.9), tmp_path / "perc")
     out = tmp_path / "pilot"
     rc = main(["agv", "train-pilot", str(tmp_path / "rec"), "--perception", str(tmp_path / "perc"), "--out", str(out),
-               "--epochs", "1", "--workers", "0", "--lane-every", "2", "--lane-returns"])  # fmt: skip
+               "--epochs", "1", "--workers", "0", "--lane-every", "2"])  # fmt: skip
     assert rc == 0 and (out / PILOT_CARD).exists() and (out / "steering" / "model.safetensors").exists()
     assert PilotCard.read(out / PILOT_CARD).raw["lane_returns"] and (out / "data" / "0" / "returning").is_dir()
     assert (out / "lane" / "model.safetensors").exists() and PilotCard.read(out / PILOT_CARD).lane == "lane"

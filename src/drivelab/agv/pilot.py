@@ -108,6 +108,8 @@ class SpeedPolicyConfig:
         positive = ("gap_m", "pass_gap_m", "decel_mps2", "time_gap_s", "follow_gap_m", "follow_time_gap_s", "creep_gap_m", "creep_mps")
         for f in (*positive, "max_opening_mps", "brake_gain"):
             v.positive(o, f, getattr(self, f))
+        if self.creep_gap_m > self.pass_gap_m:  # a creep that backs off
+            raise ValueError(f"{o}.creep_gap_m ({self.creep_gap_m}) must not exceed pass_gap_m ({self.pass_gap_m})")
         for f in ("hold_s", "kp", "ki"):
             v.non_negative(o, f, getattr(self, f))
 

@@ -213,8 +213,8 @@ def split_returning(
     may stay in the other lane for the next group). The obstacles are placed again from the rows' track, scenario and
     seed (on the default track generator, as ``drivelab agv record`` drives) and the car's pose. The lane network's other
     rows all have the car in its lane; trained on these too it learns the way back from the other lane, where it had
-    only its lane's view to go by (from the other lane's center it steered off the road in 14 of 140 held-out runs,
-    measured). Rows of ``exclude_scenarios`` are left out.
+    only its lane's view to go by (from the other lane's center it steered outward until the safety driver took over
+    in 14 of 140 held-out runs, measured). Rows of ``exclude_scenarios`` are left out.
     Returns (folder ``out_dir/returning``, rows).
     """
     from drivelab.sim.avoidance import footprint_half, obstacles_ahead
@@ -231,21 +231,27 @@ def split_returning(
     for row in log:
         g, o = gt[row[0]], ob[row[0]]
         if o["scenario"] in exclude_scenarios or o["scenario"] not in PASSING_SCENARIOS:
+            hint = None
             continue
-        off = float(g["lateral_offset_m"])
-        if abs(off) <= offset_m:
+        try:
+            num = {k: float(g[k]) for k in ("time_s", "x_m", "y_m", "yaw_rad", "speed_mps", "heading_error_rad", "lateral_offset_m",
+                                            "lane_curvature_inv_m")}  # fmt: skip
+            seed, key = int(g["track"]), (int(g["track"]), o["scenario"], int(o["scenario_seed"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise FileFormatError(src / "ground_truth.csv", f"row {row[0]}: a track, scenario seed or pose field is missing or "
+                                  f"not a number ({e}; obstacles.csv gives the scenario seed)") from None  # fmt: skip
+        if abs(num["lateral_offset_m"]) <= offset_m:
+            hint = None  # the projection's hint walks only so far: rows far apart start from none
             continue
-        seed, key = int(g["track"]), (int(g["track"]), o["scenario"], int(o["scenario_seed"]))
         if seed not in tracks:
             tracks[seed] = Track.generate(seed)
         track = tracks[seed]
         if key not in scenarios:
             scenarios[key], hint = build_scenario(track, key[1], key[2]), None
         sc = scenarios[key]
-        hint, s_m, _, _, _ = track.project_point(float(g["x_m"]), float(g["y_m"]), hint)
-        num = {k: float(g[k]) for k in ("time_s", "x_m", "y_m", "yaw_rad", "speed_mps", "heading_error_rad", "lane_curvature_inv_m")}
-        pose = GroundTruth(**num, lateral_offset_m=off, s_m=s_m, progress_m=0.0, lap=0, off_road=False, collision=False,
-                           steering=0.0, throttle=0.0, brake=0.0)  # fmt: skip
+        hint, s_m, _, _, _ = track.project_point(num["x_m"], num["y_m"], hint)
+        pose = GroundTruth(**num, s_m=s_m, progress_m=0.0, lap=0, off_road=False, collision=False, steering=0.0, throttle=0.0,
+                           brake=0.0)  # fmt: skip
         lane = [
             (a, 2 * footprint_half(sc.obstacles[a.index])[0] + car.length_m) for a in obstacles_ahead(track, sc, pose, car) if a.in_lane
         ]

@@ -151,7 +151,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=True,
         help="train the lane network on the recordings' returns to the lane after a pass too (the car off its lane, the "
         "obstacle behind, its lane clear ahead; default on): without them it has only its lane's view to come back from "
-        "the other lane by, and it steered off the road instead in 15 of 140 held-out runs",
+        "the other lane by, and it steered outward until the safety driver took over in 14 of 140 held-out runs",
     )
     tr.add_argument("--balance", type=float, default=None, metavar="KEEP", help="keep only this fraction of near-zero-steering rows")
     tr.add_argument(

@@ -116,7 +116,7 @@ def steps(cfg: BuildConfig, jobs: int = 2) -> list[Step]:
 
     def pilot(name: str, data: tuple[str, ...], epochs: int, what: str) -> Step:
         argv = ("agv", "train-pilot", *data, "--perception", "perc", "--out", name, "--epochs", str(epochs),
-                "--lane-epochs", str(cfg.lane_epochs))  # fmt: skip
+                "--lane-epochs", str(cfg.lane_epochs), "--lane-returns")  # fmt: skip
         return Step(name, what, (argv,), (name,))
 
     rec = tuple(f"rec/{i}" for i in range(len(chunks)))

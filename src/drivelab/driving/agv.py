@@ -259,7 +259,9 @@ class ReturnToLane:
     obstacles: tuple[int, ...]
     time_s: float  #: inf: it never came back (by itself: a safety driver's re-centring is no return)
     distance_m: float
-    intervened: bool = False  #: the car left the road before it came back, and the safety driver put it back
+    #: the safety driver put the car back on its lane before it came back by itself (in scenario runs: it strayed more
+    #: than 4 m from its lane's center — past the other lane's — or left the road)
+    intervened: bool = False
 
 
 class ScenarioMetricsPart(BasePart):
@@ -309,8 +311,17 @@ class ScenarioMetricsPart(BasePart):
             obs, t0, p0 = self._open
             self.returns.append(ReturnToLane(obs, gt.time_s - t0, gt.progress_m - p0))
             self._open = None
-        if step.intervention and self._open is not None:  # off the road: the re-centring that follows is not the car's
-            self.returns.append(ReturnToLane(self._open[0], math.inf, math.inf, intervened=True))
+        if step.intervention:  # the re-centring that follows is not the car's return
+            # beside a standing obstacle of its lane, the safety driver puts the car down just past it: that pass failed too
+            beside = tuple(
+                o.index
+                for o in ahead
+                if o.in_lane and o.speed_mps == 0.0 and o.index not in self._passed and o.distance_m <= 0.0
+                and o.distance_m + 2 * self._half[o.index][0] + car.length_m >= 0.0
+            )  # fmt: skip
+            self._passed.update(beside)
+            if self._open is not None or beside:
+                self.returns.append(ReturnToLane((self._open[0] if self._open else ()) + beside, math.inf, math.inf, intervened=True))
             self._open = None
         blocking = next((o for o in ahead if o.in_lane and 0.0 <= o.distance_m <= self.stop_reach_m), None)
         self._stops(gt, blocking)
@@ -407,7 +418,7 @@ class ScenarioEvaluation:
             "min_clearance_m": min((x.min_clearance_m for x in r), default=math.inf),
             "passes": len(rt),
             "passes_back_within_5s": sum(1 for t in rt if t <= RETURN_TARGET_S),
-            "passes_off_road": sum(1 for x in r for y in x.returns if y.intervened),
+            "passes_intervened": sum(1 for x in r for y in x.returns if y.intervened),
             "interventions": sum(x.interventions for x in r),
             "return_time_median_s": float(np.median(rt)) if rt else math.nan,
             "return_time_max_s": max(rt) if rt else math.nan,
@@ -548,13 +559,13 @@ def format_or_dash(x: float | None, spec: str = ".2f") -> str:
 
 def agv_table(evals: Sequence[ScenarioEvaluation]) -> str:
     """Per pilot and scenario: route completion, driving score, collisions per km by kind, stops, return (and the passes
-    back within :data:`RETURN_TARGET_S`), the safety driver's interventions (``off road``; a pass open at one is not
-    back), warnings."""
+    back within :data:`RETURN_TARGET_S`), the safety driver's interventions (``interv.``: the car strayed more than 4 m
+    from its lane's center or left the road; a pass it ended is not back), warnings."""
     width = max([14] + [len(e.pilot) for e in evals])
     head = (
         f"{'scenario':>13s} {'pilot':>{width}s} {'runs':>4s} {'RC %':>6s} {'DS':>6s} {'coll.':>5s} {'coll/km by kind':>22s} "
         f"{'stops ok/unn.':>13s} {'clear m':>7s} {'back s med/max':>14s} {'back m med/max':>14s} {'back<=5s':>8s} "
-        f"{'off road':>8s} {'lead s med/min':>14s} {'missed':>6s} {'FW/km':>5s}"
+        f"{'interv.':>8s} {'lead s med/min':>14s} {'missed':>6s} {'FW/km':>5s}"
     )
     lines = [head, "-" * len(head)]
     scen = sorted({r.scenario for e in evals for r in e.runs}) + ["all"]
