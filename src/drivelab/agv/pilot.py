@@ -47,6 +47,7 @@ simulator's ground truth. Every file is JSON or safetensors; loading executes no
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -546,7 +547,8 @@ class CameraAvoidingPilot:
         seen = Observation(frames={"center": frame}, speed_mps=v_mps, time_s=t_s)
         arb = self.arbitration
 
-        def mirrored() -> Observation:  # made only when a part looks at it (a frame copy per step otherwise)
+        @functools.cache
+        def mirrored() -> Observation:  # made only when a part looks at it, once a step (a frame copy)
             return Observation(frames={"center": np.ascontiguousarray(frame[:, ::-1])}, speed_mps=v_mps, time_s=t_s)
 
         # while the other lane is held, the perception looks at the mirrored frame too: there the other lane looks like
@@ -557,12 +559,13 @@ class CameraAvoidingPilot:
         self.estimate = looking.estimate(mirrored() if mirror else seen)
         # the car's own lane, from the unmirrored frame (the mirrored one shows it as the other lane); read while a pass is on
         lane = None
-        if arb.passing and getattr(looking, "reads_lane", False) and arb.config.lane_wait_m > 0:  # a v1 model reads no lane
+        reads_lane = arb.passing and getattr(looking, "reads_lane", False)  # a v1 model reads no lane
+        if reads_lane and arb.config.lane_wait_m > 0:
             lane = looking.lane(seen) if mirror else looking.lane_estimate
         self.lane_reading = lane
         # the other lane (on the mirrored frame it is the car's own), read while a pass stands or creeps
         other = None
-        if arb.passing and getattr(looking, "reads_lane", False) and arb.config.unstick_s > 0 and (v_mps < STAND_MPS or arb.creeping):
+        if reads_lane and arb.config.unstick_s > 0 and (v_mps < STAND_MPS or arb.creeping):
             other = looking.lane_estimate if mirror else looking.lane(mirrored())
         self.other_lane_reading = other
         w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s, lane, other)
