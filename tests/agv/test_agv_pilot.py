@@ -72,6 +72,24 @@ def test_a_dropped_estimate_is_dead_reckoned_for_hold_s_then_released_and_distan
     assert pol.track(ObstacleEstimate(True, 20.0), 2.0, 0.1) == pytest.approx(6.0 + 0.1 * 3.0)  # a far outlier is not believed
 
 
+@pytest.mark.parametrize("stand", [True, False])
+def test_at_a_cap_of_zero_the_car_stands_with_the_brakes_held_though_the_integral_would_push_it_on(stand: bool) -> None:
+    pol = SpeedPolicy(SpeedPolicyConfig(stand_at_zero_cap=stand), set_mps=4.0)
+    t = 0.0
+    for _ in range(200):  # driving below the set speed: the integral grows
+        pol.track(ObstacleEstimate(False), 3.5, t)
+        pol.controls(3.5, stop=False)
+        t += 1 / 30
+    assert pol.integral > 100.0
+    pol.track(ObstacleEstimate(True, 2.9), 0.05, t)  # then standing at the pass gap
+    throttle, brake = pol.controls(0.05, stop=False, passing=True)
+    assert pol.cap_mps == 0.0
+    if stand:
+        assert (throttle, brake) == (0.0, 1.0)
+    else:  # before card version 10: 0.45 of throttle, and the car rocked forward into what it stood before
+        assert throttle > 0.4 and brake == 0.0
+
+
 def test_the_speed_integral_does_not_wind_up_while_the_throttle_is_saturated() -> None:
     cfg = SpeedPolicyConfig()
     pol = SpeedPolicy(cfg, set_mps=4.0)
@@ -171,7 +189,7 @@ def test_a_standing_obstacle_engages_the_avoiding_network_until_it_is_dead_recko
 
 
 def test_a_slower_car_is_followed_with_the_lane_network_and_the_next_cone_of_a_taper_only_extends_the_pass() -> None:
-    cfg = ArbitrationConfig(blend_s=0.0)
+    cfg = ArbitrationConfig(blend_s=0.0, min_lead_mps=0.8)  # the hysteresis of cards before version 10
     v = 4.0
     lead = Arbitration(cfg)
     trace = _approach(lead, 18.0, v - 2.0, v, 4.0)  # a car at 2 m/s: the fit says it moves
@@ -212,6 +230,27 @@ def test_a_slower_car_is_followed_with_the_lane_network_and_the_next_cone_of_a_t
     longest = cones.pass_end_m
     cones.update(ObstacleEstimate(True, 2.0), v, t)  # a nearer sighting does not shorten the pass
     assert cones.pass_end_m == longest
+
+
+def test_an_obstacle_the_first_fit_finds_slow_is_followed_not_passed_until_a_fit_finds_it_standing() -> None:
+    v = 4.0
+
+    # a 1.5 m/s car whose camera distances first fit 0.55 m/s (tuning track 10006): fitted over 1 s, standing obstacles
+    # spread +-1.3 m/s; judged standing below 0.8 m/s (cards before version 10), it was passed
+    def approach(arb: Arbitration) -> list[bool]:
+        t, passing = 0.0, []
+        for i in range(40):  # 2 s: 1 s of distances closing at v - 0.55, then at v - 1.5
+            lead = 0.55 if i < 21 else 1.5
+            gap = 16.0 - (v - 0.55) * min(t, 1.0) - (v - lead) * max(t - 1.0, 0.0)
+            arb.update(ObstacleEstimate(True, gap), v, t)
+            passing.append(arb.passing)
+            t += 0.05
+        return passing
+
+    assert any(approach(Arbitration(ArbitrationConfig(min_lead_mps=0.8))))  # passed round a car that moves
+    new = Arbitration(ArbitrationConfig())
+    assert not any(approach(new)) and new.following and new.lead_mps is not None and new.lead_mps > 0.8
+    assert any(p for _, _, p in _approach(Arbitration(ArbitrationConfig()), 16.0, v, v, 2.5))  # a standing one is passed
 
 
 def test_the_lane_network_drives_when_nothing_is_being_passed_and_only_the_network_with_a_share_runs() -> None:
@@ -527,6 +566,70 @@ def test_a_pilot_stood_half_way_round_creeps_on_only_while_the_other_lane_reads_
         assert pilot.other_lane_reading == ObstacleEstimate(False)
 
 
+def test_a_pass_that_stood_and_read_the_other_lane_taken_waits_until_it_creeps_on_or_the_pass_ends() -> None:
+    cfg = ArbitrationConfig(blend_s=0.0)
+    dt, near, free, taken = 0.05, ObstacleEstimate(True, 3.0), ObstacleEstimate(False), ObstacleEstimate(True, 4.0)
+    arb = Arbitration(cfg)
+    t = _pass_on(arb)
+    assert not arb.blocked
+    t += dt
+    arb.update(near, 0.0, t, None, taken)  # standing, the other lane taken too: a blocked road
+    assert arb.blocked
+    for _ in range(round(cfg.unstick_s / dt) - 2):  # read free for less than unstick_s (a noisy reading): still blocked
+        t += dt
+        arb.update(ObstacleEstimate(False), 0.0, t, None, free)  # the camera lost the obstacle this close, too
+    assert arb.blocked and not arb.creeping
+    for _ in range(3):  # read free for unstick_s: the way is open after all, it creeps on
+        t += dt
+        arb.update(near, 0.0, t, None, free)
+    assert arb.creeping and not arb.blocked
+    t += dt
+    arb.update(near, 0.0, t, None, taken)
+    assert arb.blocked and not arb.creeping
+    while arb.passing:  # the pass ends (driven on): nothing waits any more
+        t += dt
+        arb.update(ObstacleEstimate(False), 4.0, t, None, None)
+    assert not arb.blocked
+    for off in (replace(cfg, wait_when_blocked=False), replace(cfg, unstick_s=0.0)):  # before card version 10; no creep:
+        arb = Arbitration(off)  # nothing would end the wait
+        t = _pass_on(arb)
+        arb.update(near, 0.0, t + dt, None, taken)
+        assert not arb.blocked
+
+
+@pytest.mark.parametrize("wait", [True, False])
+def test_a_pilot_before_a_blocked_road_waits_with_the_brakes_held_though_the_camera_loses_it(wait: bool) -> None:
+    view = _OtherLaneFree(other_taken=True)
+    arb = ArbitrationConfig(blend_s=0.0, wait_when_blocked=wait)
+    pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=_SideSteering(), arbitration=arb)  # type: ignore[arg-type]
+    pilot.reset()
+    t = 0.0
+    for _ in range(25):  # judged standing: the pass is on
+        pilot.act(_bright_right(0.0, t))
+        t += 0.05
+    view.distance_m = view.lane_m = 2.5  # stood before it, the avoiding network not swerving (nowhere to go) ...
+    for _ in range(5):
+        pilot.act(_bright_right(0.0, t))
+        t += 0.05
+    view.distance_m = math.inf  # ... and the camera, which sees little this close, loses it (tuning track 10013)
+    controls = []
+    for _ in range(60):  # 3 s
+        controls.append(pilot.act(_bright_right(0.0, t)))
+        t += 0.05
+    if wait:
+        assert pilot.arbitration.blocked and not pilot._holding  # lost close ahead is not swerved round
+        assert all(c.throttle == 0.0 and c.brake == 1.0 for c in controls) and pilot.policy.cap_mps == 0.0
+        view.other_taken = False  # the other lane reads free after all: it creeps on
+        for _ in range(25):
+            c = pilot.act(_bright_right(0.0, t))
+            t += 0.05
+            if pilot.arbitration.creeping:
+                break
+        assert pilot.arbitration.creeping and not pilot.arbitration.blocked and c.throttle > 0.0
+    else:  # before card version 10: 0.6 s unseen, the cap lifted, and the car drove into the obstacles
+        assert pilot._holding and max(c.throttle for c in controls) > 0.5
+
+
 def test_the_pilot_follows_a_car_the_arbitration_fitted_moving_at_the_follow_gap() -> None:
     view = _FakePerception(7.0)  # 7 m ahead, the gap holding while the car drives at 2 m/s: the car ahead moves at 2 m/s
     pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=_SideSteering(), arbitration=ArbitrationConfig(blend_s=0.0))  # type: ignore[arg-type]
@@ -590,6 +693,17 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     del v8["arbitration"]["avoid_from_m"]
     (tmp_path / PILOT_CARD).write_text(json.dumps({**v8, "format_version": 8}))
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.avoid_from_m == 20.0 != ArbitrationConfig().avoid_from_m
+    write_pilot_card(tmp_path, lane=True, pass_perception=True)
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.wait_when_blocked  # it waits before a blocked road
+    v9 = json.loads((tmp_path / PILOT_CARD).read_text())
+    del v9["arbitration"]["wait_when_blocked"], v9["speed"]["stand_at_zero_cap"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v9, "format_version": 9}))
+    old = PilotCard.read(tmp_path / PILOT_CARD)  # a version-9 card: the cap alone, the PI's target at a cap of 0
+    assert not old.arbitration.wait_when_blocked and not old.speed.stand_at_zero_cap
+    assert SpeedPolicyConfig().stand_at_zero_cap
+    del v9["arbitration"]["min_lead_mps"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v9, "format_version": 9}))
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.min_lead_mps == 0.8 != ArbitrationConfig().min_lead_mps  # 0.3
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not

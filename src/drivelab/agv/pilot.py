@@ -16,8 +16,9 @@ A pilot folder (kind ``agv-camera``) holds
   (``drivelab agv train-perception --recordings``), where the first one, trained on the expert's poses, sees obstacles
   that are not there; the first stays in charge in the lane, where it misses less; one that also reads the car's own
   lane (``obstacle-net-v2``) holds a pass on while that lane is taken (``lane_wait_m``: the next group of a blocked
-  lane is passed in the same go), and lets a pass that stood half-way round creep on while it reads the other lane
-  free (``unstick_s``);
+  lane is passed in the same go), lets a pass that stood half-way round creep on while it reads the other lane
+  free (``unstick_s``), and keeps one that stood before a blocked road, the other lane read taken, waiting
+  (``wait_when_blocked``);
 - ``perception/`` — an obstacle perception model (:mod:`drivelab.agv.perception`) whose
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
@@ -71,8 +72,9 @@ PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 2 added the optional lane network and the arbitration, 3 the arbitration's pass_steering, 4 the speed's pass_gap_m,
 #: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from,
 #: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s, 9 the arbitration's unstick_s (and
-#: avoid_from_m 17 m, was 20) and the speed's creep_gap_m and creep_mps; older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 9
+#: avoid_from_m 17 m, was 20) and the speed's creep_gap_m and creep_mps, 10 the arbitration's wait_when_blocked (and
+#: min_lead_mps 0.3, was 0.8) and the speed's stand_at_zero_cap; older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 10
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
@@ -103,6 +105,10 @@ class SpeedPolicyConfig:
     kp: float = 0.1  #: throttle per mph of speed error (drive.py's)
     ki: float = 0.002  #: per frame (drive.py's); the integral is held while the cap brakes
     brake_gain: float = 0.5  #: brake per m/s above the cap
+    #: below a cap of 0.05 m/s the car stands, brakes held. False (before card version 10): the PI took it as a target of
+    #: 0, and its integral, held while the cap brakes, gave a standing car 0.45 of throttle: it rocked forward at up to
+    #: 0.1-0.4 m/s, and crept into obstacles that the camera, that close, read 3 m away when they were 0-1 m (held out)
+    stand_at_zero_cap: bool = True
 
     def __post_init__(self) -> None:
         o = "SpeedPolicyConfig"
@@ -141,7 +147,12 @@ class ArbitrationConfig:
     #: of 20 held-out runs once the lane network had learned to come back quickly)
     avoid_from_m: float = 17.0
     judge_s: float = 1.0  #: ... for this long; a standing obstacle then hands the steering to the avoiding network ...
-    min_lead_mps: float = 0.8  #: ... (slower than this, by the fit: standing; faster: a car to follow, the lane network keeps steering)
+    #: ... (slower than this, by the fit: standing; faster: a car to follow, the lane network keeps steering). 0.8 until
+    #: card version 10: fitted over 1 s, standing obstacles spread +-1.3 m/s (sd, 86 tuning runs), and 2 of 17 slower cars
+    #: (1.5 m/s) fitted 0.55-0.65 and were passed as standing (on held-out tracks, one fitted 0.57 was hit on the way back).
+    #: A standing obstacle fitted faster is followed until a fit over the longer window drops below ``stopped_lead_mps``:
+    #: 0.2-2.9 s later, 5-13 m before it (tuning runs). Slower cars fitted below 0.3 are still passed (held out: 0.26)
+    min_lead_mps: float = 0.3
     #: a car once fitted faster than ``min_lead_mps`` is judged standing (to be passed) only when the fit drops below this:
     #: the fit is noisy, and over a long follow one low fit (0.79 m/s for a 1.6 m/s car, traced) started a pass round a
     #: car that kept moving, which then ended beside it
@@ -177,6 +188,13 @@ class ArbitrationConfig:
     #: pass gap holding it 3.7 m before the box until the time limit (held out: 3 of the 4 runs that stood); the other
     #: lane read 0.04 there, and 0.94-1.00 before a blocked road, where the car must stay. 0: off
     unstick_s: float = 1.0
+    #: with a perception that reads lanes and ``unstick_s`` > 0: a pass that stood and read the other lane taken too (a
+    #: blocked road) waits (:attr:`Arbitration.blocked`: the car stands, brakes held, and ``avoid-hold`` does not begin
+    #: to hold the other lane) until that lane has read free for ``unstick_s`` and the car creeps on. Standing 2.5 m
+    #: before a blocked road, the camera, which sees little that close, lost the obstacles (p 0.2-0.5 for 7 s): the cap
+    #: lifted after 0.6 s unseen, the hold began, and the car drove into them (tuning track 10013, held-out 10030); the
+    #: other lane read taken all along
+    wait_when_blocked: bool = True
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
@@ -213,7 +231,7 @@ class Arbitration:
     has stopped (below ``stopped_lead_mps``). A perception that reads the car's own lane holds a pass
     on while the lane the car would return to is taken ahead (the next group of a blocked lane):
     the expert plans one pass round both, and so does the pilot. A pass that stands while the other lane reads free
-    creeps on (``unstick_s``).
+    creeps on (``unstick_s``); one that stands while it reads taken waits (``wait_when_blocked``: a blocked road).
     """
 
     def __init__(self, config: ArbitrationConfig) -> None:
@@ -230,6 +248,9 @@ class Arbitration:
         self._time_s: float | None = None
         self._stood_free_s = 0.0  # how long the car has stood in this pass with the other lane read free
         self.creeping = False  #: the pass stood with the other lane read free, and creeps on (the speed's creep gap)
+        #: the pass stood and read the other lane taken, and has not crept on since: the road is blocked, the car waits
+        #: (``wait_when_blocked``)
+        self.blocked = False
 
     @property
     def passing(self) -> bool:
@@ -273,7 +294,7 @@ class Arbitration:
     ) -> float:
         """One step: the in-path ``estimate`` and, from a perception that reads them, the car's own ``lane`` (read taken,
         it keeps a pass on until ``lane_wait_m`` beyond) and the ``other_lane`` (read free while the pass stands, the car
-        creeps on; None: not read this step)."""
+        creeps on; read taken, it waits: :attr:`blocked`; None: not read this step)."""
         cfg = self.config
         dt = 0.0 if self._time_s is None else max(time_s - self._time_s, 0.0)
         self._time_s = time_s
@@ -304,6 +325,8 @@ class Arbitration:
     def _unstick(self, speed_mps: float, dt: float, other_lane: ObstacleEstimate | None) -> None:
         cfg = self.config
         taken = other_lane is not None and other_lane.in_path
+        # the wait ends with the creep: without one (unstick_s 0) it would never end
+        self.blocked = self.passing and cfg.wait_when_blocked and cfg.unstick_s > 0 and (self.blocked or taken)
         if not self.passing or cfg.unstick_s == 0 or taken or (self.creeping and not self.sighted):
             # the other lane taken, or the obstacle out of the path (the car is round it): the pass gap holds again
             self._stood_free_s, self.creeping = 0.0, False
@@ -311,6 +334,7 @@ class Arbitration:
             standing_free = other_lane is not None and speed_mps < STAND_MPS
             self._stood_free_s = self._stood_free_s + dt if standing_free else 0.0
             self.creeping = self._stood_free_s >= cfg.unstick_s
+            self.blocked = self.blocked and not self.creeping  # read free for unstick_s: the way is open after all
 
 
 class SpeedPolicy:
@@ -345,11 +369,18 @@ class SpeedPolicy:
         return self.distance_m
 
     def controls(
-        self, speed_mps: float, stop: bool, passing: bool = False, following: bool = False, creeping: bool = False
+        self,
+        speed_mps: float,
+        stop: bool,
+        passing: bool = False,
+        following: bool = False,
+        creeping: bool = False,
+        blocked: bool = False,
     ) -> tuple[float, float]:
-        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) brakes fully; ``passing``: a
-        standing obstacle is being passed (the gap is ``pass_gap_m``; ``creeping`` too: ``creep_gap_m``, at most
-        ``creep_mps``); ``following``: a moving car (``follow_gap_m``, ``follow_time_gap_s``)."""
+        """(throttle, brake) toward the capped set speed; ``stop`` (the protective field) and ``blocked`` (the road, the
+        car waits before it) brake fully; ``passing``: a standing obstacle is being passed (the gap is ``pass_gap_m``;
+        ``creeping`` too: ``creep_gap_m``, at most ``creep_mps``); ``following``: a moving car (``follow_gap_m``,
+        ``follow_time_gap_s``)."""
         cfg = self.config
         creeping = creeping and passing
         if following and not passing:
@@ -360,10 +391,12 @@ class SpeedPolicy:
         cap = math.inf if not math.isfinite(room) else max(0.0, min(math.sqrt(2 * cfg.decel_mps2 * max(room, 0.0)), room / tau))
         if creeping:
             cap = min(cap, cfg.creep_mps)
-        self.cap_mps = cap
-        if stop:
+        self.cap_mps = 0.0 if blocked else cap
+        if stop or blocked:
             return 0.0, 1.0
         target = min(self.set_mps, cap)
+        if cfg.stand_at_zero_cap and target < 0.05:
+            return 0.0, 1.0
         err_mph = (target - speed_mps) / MPH_TO_MPS
         if target < self.set_mps and speed_mps > target + 0.1:  # the cap brakes: hold the integral
             if target < 0.05:
@@ -422,16 +455,20 @@ class PilotCard:
                 "follow_time_gap_s": spd.get("time_gap_s", SpeedPolicyConfig.time_gap_s),
                 **spd,
             }
+        if version < 10 and isinstance(spd, dict):  # before: a cap of 0 was the PI's target
+            spd = {"stand_at_zero_cap": False, **spd}
         speed = _settings(SpeedPolicyConfig, spd, "speed", p)
         arb = raw.get("arbitration", {})
         if version < 3 and isinstance(arb, dict) and "pass_steering" not in arb:  # before the hold: the avoiding network passed
             arb = {**arb, "pass_steering": "avoid"}
         if version < 5 and isinstance(arb, dict) and "stopped_lead_mps" not in arb:  # before the hysteresis: one threshold
-            arb = {**arb, "stopped_lead_mps": arb.get("min_lead_mps", ArbitrationConfig.min_lead_mps)}
+            arb = {**arb, "stopped_lead_mps": arb.get("min_lead_mps", 0.8)}
         if version < 7 and isinstance(arb, dict) and "lane_wait_m" not in arb:  # before the lane's reading: no such wait
             arb = {**arb, "lane_wait_m": 0.0}
         if version < 9 and isinstance(arb, dict):  # before the creep: a pass that stood, stood; and sightings fitted from 20 m
             arb = {"unstick_s": 0.0, "avoid_from_m": 20.0, **arb}
+        if version < 10 and isinstance(arb, dict):  # before the wait: a blocked road was held only by the speed cap;
+            arb = {"wait_when_blocked": False, "min_lead_mps": 0.8, **arb}  # and standing below 0.8 m/s
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration, parts["pass_perception"])  # type: ignore[arg-type]
 
@@ -573,7 +610,13 @@ class CameraAvoidingPilot:
         if w == 0.0:
             self._holding = self._mirror_view = False
         elif arb.passing and (
-            mode == "hold" or (mode == "avoid-hold" and not arb.sighted and arb.last_sighting_ahead_m <= arb.config.hold_within_m)
+            mode == "hold"
+            or (
+                mode == "avoid-hold"
+                and not arb.sighted
+                and not arb.blocked  # lost close ahead, not swerved round: the camera sees little that close
+                and arb.last_sighting_ahead_m <= arb.config.hold_within_m
+            )
         ):
             self._holding = True  # latched until the pass has blended out: the next cone of a taper does not swerve again
         self._mirror_view = self._mirror_view or (self._holding and arb.passing and not arb.sighted)
@@ -589,7 +632,9 @@ class CameraAvoidingPilot:
         stop = self.state == "stop" and math.isfinite(self.policy.distance_m)
         following = self.lane is not None and arb.following
         passing = arb.passing and w > 0.0
-        throttle, brake = self.policy.controls(v_mps, stop, passing=passing, following=following, creeping=passing and arb.creeping)
+        throttle, brake = self.policy.controls(
+            v_mps, stop, passing=passing, following=following, creeping=passing and arb.creeping, blocked=passing and arb.blocked
+        )
         return Controls(throttle=throttle, steering=steer, brake=brake)
 
 
