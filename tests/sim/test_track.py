@@ -49,6 +49,17 @@ def test_signed_offset_and_heading_error():
         assert s_fast == pytest.approx(s, abs=0.05)
 
 
+@pytest.mark.parametrize("jump_samples", [-900, 900])
+def test_the_fast_projection_finds_a_point_far_from_its_hint_either_way(jump_samples: int):
+    tr = Track.generate(5)
+    s = 300.0
+    x, y, _ = tr.lane_pose(s)
+    hint = int(s / tr.spacing_m) - jump_samples  # a teleport: 900 samples (225 m) behind or ahead of the hint
+    _, s_fast, off, _, _ = tr.project_point(x, y, hint=hint)
+    assert s_fast == pytest.approx(s, abs=0.05)  # a walk stops after 400 samples: the global search must take over
+    assert off == pytest.approx(tr.lane_offset_m, abs=1e-3)
+
+
 def test_right_hand_lane_and_waypoints_in_car_frame():
     tr = Track.generate(2)
     assert tr.lane_offset_m == pytest.approx(-3.7 / 2)  # right lane of a two-way road

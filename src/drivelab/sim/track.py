@@ -251,6 +251,7 @@ class Track:
         else:
             i = hint % n
             d = (xs[i] - x) ** 2 + (ys[i] - y) ** 2
+            jumped = False
             for step in (1, -1):
                 moved = 0
                 while moved < 400:
@@ -259,7 +260,8 @@ class Track:
                     if dj >= d:
                         break
                     i, d, moved = j, dj, moved + 1
-            if moved >= 400:  # a jump (teleport): search globally
+                jumped = jumped or moved >= 400  # either way: a forward walk's count was lost to the backward one
+            if jumped:  # a jump (teleport): search globally
                 i = int(self.nearest_index(np.array([[x, y]]))[0])
         h = self._hl[i]
         if (x - xs[i]) * math.cos(h) + (y - ys[i]) * math.sin(h) < 0:
