@@ -74,7 +74,7 @@ def test_a_dropped_estimate_is_dead_reckoned_for_hold_s_then_released_and_distan
 
 @pytest.mark.parametrize("stand", [True, False])
 def test_at_a_cap_of_zero_the_car_stands_with_the_brakes_held_though_the_integral_would_push_it_on(stand: bool) -> None:
-    pol = SpeedPolicy(SpeedPolicyConfig(stand_at_zero_cap=stand), set_mps=4.0)
+    pol = SpeedPolicy(SpeedPolicyConfig(stand_at_zero_cap=stand, reset_integral_standing=False), set_mps=4.0)  # as version 10
     t = 0.0
     for _ in range(200):  # driving below the set speed: the integral grows
         pol.track(ObstacleEstimate(False), 3.5, t)
@@ -495,7 +495,7 @@ def test_a_pass_that_stands_with_the_other_lane_read_free_creeps_on_until_that_l
         t += dt
         arb.update(near, 0.0, t, None, free)
     assert arb.creeping
-    for _ in range(10):  # round it: the obstacle has left the path, the creep is over
+    for _ in range(65):  # round it: the obstacle has left the path and the car has reached where it was, the creep is over
         t += dt
         arb.update(ObstacleEstimate(False), 1.0, t, None, free)
     assert arb.passing and not arb.creeping
@@ -511,6 +511,59 @@ def test_a_pass_that_stands_with_the_other_lane_read_free_creeps_on_until_that_l
         t += dt
         off.update(near, 0.0, t, None, free)
     assert not off.creeping
+
+
+@pytest.mark.parametrize("until_passed", [True, False])
+def test_a_creep_goes_on_until_the_car_reaches_where_the_camera_lost_the_obstacle(until_passed: bool) -> None:
+    cfg = ArbitrationConfig(blend_s=0.0, creep_until_passed=until_passed)
+    dt, near, free, lost = 0.05, ObstacleEstimate(True, 2.5), ObstacleEstimate(False), ObstacleEstimate(False)
+
+    def creep_off() -> tuple[Arbitration, float]:
+        arb = Arbitration(cfg)
+        t = _pass_on(arb)
+        for _ in range(round(cfg.unstick_s / dt) + 1):  # stood 2.5 m before it, the other lane read free
+            t += dt
+            arb.update(near, 0.0, t, None, free)
+        assert arb.creeping
+        return arb, t
+
+    arb, t = creep_off()
+    crept = []
+    for _ in range(60):  # 3 m at 1 m/s, the obstacle unseen from the first step (found in review: after a wait)
+        t += dt
+        arb.update(lost, 1.0, t, None, free)
+        crept.append(arb.creeping)
+    if until_passed:
+        assert all(crept[:48]) and not crept[-1]  # on until the 2.5 m are driven (after 50 steps), then over
+    else:  # before card version 11: over 0.3 s after the last sighting, and the cap lifted to the set speed 2.5 m before it
+        assert not any(crept[6:])
+    arb, t = creep_off()
+    arb.update(lost, 1.0, t + dt, None, ObstacleEstimate(True, 4.0))  # the other lane reads taken: over at once, it waits
+    assert not arb.creeping and arb.blocked
+
+
+@pytest.mark.parametrize("reset", [True, False])
+def test_a_car_that_stood_with_the_brakes_held_creeps_off_gently(reset: bool) -> None:
+    pol = SpeedPolicy(SpeedPolicyConfig(reset_integral_standing=reset), set_mps=4.0)
+    t = 0.0
+    for _ in range(210):  # 7 s below the set speed (following, or held by a cap): the integral grows
+        pol.track(ObstacleEstimate(False), 3.5, t)
+        pol.controls(3.5, stop=False)
+        t += 1 / 30
+    assert pol.integral > 100.0
+    pol.track(ObstacleEstimate(True, 3.0), 0.0, t)
+    assert pol.controls(0.0, stop=False, passing=True, blocked=True) == (0.0, 1.0)  # the wait: brakes held
+    throttle, _ = pol.controls(0.0, stop=False, passing=True, creeping=True)  # the creep raises the cap to 1 m/s
+    if reset:
+        assert pol.integral < 5.0 and throttle < 0.3  # the P term's 0.22, then the integral builds again
+    else:  # before card version 11: the held integral's 0.68 at once, 3 m before the obstacle
+        assert throttle > 0.6
+    moving = SpeedPolicy(SpeedPolicyConfig(reset_integral_standing=reset), set_mps=4.0)
+    moving.integral = 200.0
+    moving.controls(2.0, stop=True)  # a full brake at speed (the protective field; one frame of a follow): kept
+    assert moving.integral == 200.0
+    moving.controls(0.05, stop=True)  # standing: cleared
+    assert moving.integral == (0.0 if reset else 200.0)
 
 
 def test_creeping_the_cap_keeps_the_creep_gap_and_speed() -> None:
@@ -704,6 +757,15 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     del v9["arbitration"]["min_lead_mps"]
     (tmp_path / PILOT_CARD).write_text(json.dumps({**v9, "format_version": 9}))
     assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.min_lead_mps == 0.8 != ArbitrationConfig().min_lead_mps  # 0.3
+    write_pilot_card(tmp_path, lane=True, pass_perception=True)
+    new = PilotCard.read(tmp_path / PILOT_CARD)
+    assert new.arbitration.creep_until_passed and new.speed.reset_integral_standing
+    v10 = json.loads((tmp_path / PILOT_CARD).read_text())
+    del v10["arbitration"]["creep_until_passed"], v10["speed"]["reset_integral_standing"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v10, "format_version": 10}))
+    old = PilotCard.read(tmp_path / PILOT_CARD)  # a version-10 card: a creep ended unsighted, the integral held standing
+    assert not old.arbitration.creep_until_passed and not old.speed.reset_integral_standing
+    assert old.arbitration.wait_when_blocked and old.arbitration.min_lead_mps == 0.3  # what version 10 brought stays
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not

@@ -73,8 +73,9 @@ PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 5 the arbitration's stopped_lead_mps, 6 the optional pass perception and the arbitration's return_m, pass_perception_from,
 #: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s, 9 the arbitration's unstick_s (and
 #: avoid_from_m 17 m, was 20) and the speed's creep_gap_m and creep_mps, 10 the arbitration's wait_when_blocked (and
-#: min_lead_mps 0.3, was 0.8) and the speed's stand_at_zero_cap; older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 10
+#: min_lead_mps 0.3, was 0.8) and the speed's stand_at_zero_cap, 11 the arbitration's creep_until_passed and the speed's
+#: reset_integral_standing; older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 11
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
@@ -109,6 +110,11 @@ class SpeedPolicyConfig:
     #: 0, and its integral, held while the cap brakes, gave a standing car 0.45 of throttle: it rocked forward at up to
     #: 0.1-0.4 m/s, and crept into obstacles that the camera, that close, read 3 m away when they were 0-1 m (held out)
     stand_at_zero_cap: bool = True
+    #: the integral is cleared while the brakes are held full on a car standing (below 0.1 m/s: the protective field, a
+    #: wait, a cap of 0); a full brake at speed keeps it (following needs it). False (before card version 11): it was
+    #: held, and a creep that raised the cap to 1 m/s got 0.68 of throttle at once (an integral of 233 after 7 s at
+    #: 3.5 m/s), lurching forward from where the car stood close before an obstacle
+    reset_integral_standing: bool = True
 
     def __post_init__(self) -> None:
         o = "SpeedPolicyConfig"
@@ -183,11 +189,16 @@ class ArbitrationConfig:
     #: with a perception that reads lanes: a pass whose car has stood this long (below :data:`STAND_MPS`) while that
     #: perception read the *other* lane free (its lane head on the mirrored frame) on every frame creeps on
     #: (:attr:`Arbitration.creeping`, the speed's ``creep_gap_m``) until the other lane reads taken, the obstacle is no
-    #: longer sighted in the path (the car is round it) or the pass ends.
+    #: longer sighted in the path (the car is round it; with ``creep_until_passed``, and reached) or the pass ends.
     #: Swerving late round a box set toward the other lane, the car stood yawed ~20 deg, 0.1-0.2 m short of clear, the
     #: pass gap holding it 3.7 m before the box until the time limit (held out: 3 of the 4 runs that stood); the other
     #: lane read 0.04 there, and 0.94-1.00 before a blocked road, where the car must stay. 0: off
     unstick_s: float = 1.0
+    #: a creep whose obstacle the camera no longer sights goes on until the car has reached where it was last sighted
+    #: (dead-reckoned): it began standing close before it, where the camera sees little. False (before card version 11):
+    #: it ended 0.3 s after the last sighting (:attr:`Arbitration.sighted`); found in review: after a wait the camera had
+    #: often lost the obstacle already, so the creep ended at once and the cap lifted to the set speed 2.5 m before it
+    creep_until_passed: bool = True
     #: with a perception that reads lanes and ``unstick_s`` > 0: a pass that stood and read the other lane taken too (a
     #: blocked road) waits (:attr:`Arbitration.blocked`: the car stands, brakes held, and ``avoid-hold`` does not begin
     #: to hold the other lane) until that lane has read free for ``unstick_s`` and the car creeps on. Standing 2.5 m
@@ -327,7 +338,8 @@ class Arbitration:
         taken = other_lane is not None and other_lane.in_path
         # the wait ends with the creep: without one (unstick_s 0) it would never end
         self.blocked = self.passing and cfg.wait_when_blocked and cfg.unstick_s > 0 and (self.blocked or taken)
-        if not self.passing or cfg.unstick_s == 0 or taken or (self.creeping and not self.sighted):
+        round_it = self.creeping and not self.sighted and (not cfg.creep_until_passed or self.last_sighting_ahead_m <= 0.0)
+        if not self.passing or cfg.unstick_s == 0 or taken or round_it:
             # the other lane taken, or the obstacle out of the path (the car is round it): the pass gap holds again
             self._stood_free_s, self.creeping = 0.0, False
         elif not self.creeping:
@@ -392,15 +404,13 @@ class SpeedPolicy:
         if creeping:
             cap = min(cap, cfg.creep_mps)
         self.cap_mps = 0.0 if blocked else cap
-        if stop or blocked:
-            return 0.0, 1.0
         target = min(self.set_mps, cap)
-        if cfg.stand_at_zero_cap and target < 0.05:
-            return 0.0, 1.0
+        if stop or blocked or (cfg.stand_at_zero_cap and target < 0.05):
+            return self._stand(speed_mps)
         err_mph = (target - speed_mps) / MPH_TO_MPS
         if target < self.set_mps and speed_mps > target + 0.1:  # the cap brakes: hold the integral
             if target < 0.05:
-                return 0.0, 1.0
+                return self._stand(speed_mps)
             return 0.0, min(1.0, cfg.brake_gain * (speed_mps - target))
         integral = max(self.integral + err_mph, 0.0)
         # the integral does not grow while the throttle is saturated (it always unwinds); it still grows while the cap
@@ -408,6 +418,11 @@ class SpeedPolicy:
         if err_mph < 0 or cfg.kp * err_mph + cfg.ki * integral <= 1.0:
             self.integral = integral
         return split_throttle(cfg.kp * err_mph + cfg.ki * self.integral)
+
+    def _stand(self, speed_mps: float) -> tuple[float, float]:
+        if self.config.reset_integral_standing and speed_mps < STAND_MPS:
+            self.integral = 0.0
+        return 0.0, 1.0
 
 
 @dataclass(frozen=True)
@@ -457,6 +472,8 @@ class PilotCard:
             }
         if version < 10 and isinstance(spd, dict):  # before: a cap of 0 was the PI's target
             spd = {"stand_at_zero_cap": False, **spd}
+        if version < 11 and isinstance(spd, dict):  # before: the integral was held while the car stood
+            spd = {"reset_integral_standing": False, **spd}
         speed = _settings(SpeedPolicyConfig, spd, "speed", p)
         arb = raw.get("arbitration", {})
         if version < 3 and isinstance(arb, dict) and "pass_steering" not in arb:  # before the hold: the avoiding network passed
@@ -469,6 +486,8 @@ class PilotCard:
             arb = {"unstick_s": 0.0, "avoid_from_m": 20.0, **arb}
         if version < 10 and isinstance(arb, dict):  # before the wait: a blocked road was held only by the speed cap;
             arb = {"wait_when_blocked": False, "min_lead_mps": 0.8, **arb}  # and standing below 0.8 m/s
+        if version < 11 and isinstance(arb, dict):  # before: a creep ended once the obstacle was no longer sighted
+            arb = {"creep_until_passed": False, **arb}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration, parts["pass_perception"])  # type: ignore[arg-type]
 
