@@ -31,6 +31,8 @@ def test_the_recipe_is_the_documented_one() -> None:
     assert dag2.parts[0][dag2.parts[0].index("--pilot") + 1] == "pilot_d1" and "--drive-seconds" not in dag2.parts[0]
     assert " ".join(perc3.parts[0][-9:]) == "--recordings dag1/0 dag1/1 dag2/0 dag2/1 --recording-every 1 --recording-min-offset 1"
     assert "--no-lane" in plan[1].parts[0] and "--no-lane" not in perc3.parts[0]  # only the pass perception reads the lane
+    for perc in (plan[1], perc3):  # every epoch trained: no time limit, so the recipe does not depend on the machine's speed
+        assert perc.parts[0][perc.parts[0].index("--max-seconds") + 1] == "0"
     assert all("--lane-returns" in plan[i].parts[0] for i in (2, 4, 6))  # every lane network learns the way back
     assert plan[-1].parts == (("agv", "set-perception", "pilot_d2", "perc3", "--passing"),)
     assert [p[p.index("--tracks") + 1] for p in steps(BuildConfig(tracks="0-2,9"), jobs=3)[0].parts] == ["0", "1", "2,9"]
@@ -57,6 +59,9 @@ def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_in
     assert built.pass_perception is not None and built.lane is not None  # type: ignore[attr-defined]
     assert built.pass_perception.reads_lane and not built.perception.reads_lane  # type: ignore[attr-defined]
     assert built.arbitration.config.lane_wait_m == 4.5  # type: ignore[attr-defined]
+    for perc in ("perc", "perc3"):  # no time limit: every planned step trained, and the card says so
+        m = json.loads((out / perc / "model.json").read_text())
+        assert m["steps"] == m["steps_planned"] > 0
     capfd.readouterr()
 
     # the same command again runs nothing; other settings are refused, naming the card and the field

@@ -156,3 +156,16 @@ def test_the_lane_head_learns_the_other_lanes_label_on_mirrored_frames() -> None
     assert m["val_lane_accuracy"] > 0.9 and m["val_lane_mirrored_accuracy"] > 0.9
     v1, _ = P.train(x, y, epochs=1, progress=False, lane=False)
     assert P.architecture_of(v1) == "obstacle-net-v1"
+
+
+def test_a_training_stopped_by_its_time_limit_says_so_and_one_without_a_limit_trains_every_step() -> None:
+    pytest.importorskip("torch")
+    from drivelab.agv import perception as P
+
+    rng = np.random.default_rng(1)
+    x = rng.integers(0, 255, (100, 3, 80, 160), dtype=np.uint8)
+    y = np.stack([rng.integers(0, 2, 100), rng.random(100)], axis=1).astype(np.float32)
+    _, whole = P.train(x, y, epochs=2, batch=30, progress=False, max_seconds=None)
+    assert whole["steps"] == whole["steps_planned"] == 2 * 3 and not whole["time_capped"]  # 90 training frames, batches of 30
+    _, cut = P.train(x, y, epochs=2, batch=30, progress=False, max_seconds=1e-9)
+    assert cut["steps"] == 1 and cut["steps_planned"] == 6 and cut["time_capped"]

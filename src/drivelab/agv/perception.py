@@ -198,8 +198,10 @@ class PerceptionCard:
     train_recordings: tuple[str, ...] = ()  #: recording folders whose frames were trained on too ...
     recording_min_offset_m: float = 0.0  #: ... their rows with the car at least this far from its lane center
     samples: int = 0
-    epochs: int = 0
+    epochs: int = 0  #: planned; ``steps`` < ``steps_planned``: the training stopped at its time limit before the end
     seconds: float = 0.0
+    steps: int = 0  #: optimizer steps done (0: not recorded, a card from before they were)
+    steps_planned: int = 0
     val_accuracy: float = 0.0
     val_distance_mae_m: float = 0.0
     val_lane_accuracy: float | None = None  #: v2: the lane head's, on the validation frames that have lane labels
@@ -215,7 +217,7 @@ def train(
     batch: int = 64,
     lr: float = 2e-3,
     seed: int = 0,
-    max_seconds: float = 240.0,
+    max_seconds: float | None = 240.0,
     progress: bool = True,
     pos_weight: float | None = None,
     near_m: float = 15.0,
@@ -236,6 +238,9 @@ def train(
     passes something in its own lane — trained on those alone, the head read the lane as taken whenever the car was in
     the other lane (traced). The path head trains on the frames as they are (its label does not change under the
     mirror, but the pilot's measured perceptions never saw one).
+
+    ``max_seconds`` (None: no limit) stops the training early, mid-schedule (the learning rate not yet annealed): the
+    figures then say ``time_capped`` and how many of the ``steps_planned`` were done.
     """
     from tqdm import tqdm
 
@@ -278,6 +283,7 @@ def train(
         return loss
 
     t0 = time.monotonic()
+    limit_s = math.inf if max_seconds is None else max_seconds
     steps = epochs * math.ceil(len(tr) / batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps)
     bar = tqdm(total=steps, unit="step", desc="training", disable=not progress)
@@ -309,9 +315,9 @@ def train(
             bar.update(1)
             if done % 50 == 0:
                 bar.set_postfix(loss=f"{loss.item():.3f}")
-            if time.monotonic() - t0 > max_seconds:
+            if time.monotonic() - t0 > limit_s:
                 break
-        if time.monotonic() - t0 > max_seconds:
+        if time.monotonic() - t0 > limit_s:
             break
     bar.close()
     net.eval()
@@ -343,6 +349,8 @@ def train(
         "val_samples": float(n_val),
         "seconds": time.monotonic() - t0,
         "steps": done,
+        "steps_planned": steps,
+        "time_capped": done < steps,
     }
 
 

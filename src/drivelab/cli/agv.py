@@ -63,7 +63,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     tp.add_argument("--val-seeds", type=seed_range, default=seed_range("0"), help="validation scenario seeds (default 0)")
     tp.add_argument("--max-false-per-km", type=float, default=0.05, help="the threshold keeps false warnings at most this (default 0.05)")
     tp.add_argument("--epochs", type=int, default=8)
-    tp.add_argument("--max-seconds", type=float, default=600.0, help="training time cap (default 600)")
+    tp.add_argument(
+        "--max-seconds",
+        type=float,
+        default=600.0,
+        help="training time cap in s, 0: none (default 600); a training it stops is under-trained (the card says so)",
+    )
     tp.add_argument("--every", type=int, default=6, help="keep every n-th frame (default 6)")
     tp.add_argument(
         "--no-lane",
@@ -277,7 +282,10 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
     if args.recordings:
         x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
-    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds, lane=not args.no_lane)
+    if args.max_seconds < 0:
+        raise ValueError(f"--max-seconds must be >= 0 (0: no limit), got {args.max_seconds}")
+    limit = args.max_seconds or None
+    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=limit, lane=not args.no_lane)
     card = P.PerceptionCard(
         architecture=P.architecture_of(net),
         train_tracks=tuple(args.tracks),
@@ -288,6 +296,8 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         samples=len(x),
         epochs=args.epochs,
         seconds=m["seconds"],
+        steps=int(m["steps"]),
+        steps_planned=int(m["steps_planned"]),
         val_accuracy=m["val_accuracy"],
         val_distance_mae_m=m["val_distance_mae_m"],
         val_lane_accuracy=m.get("val_lane_accuracy"),
@@ -304,6 +314,12 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         print(
             f"the car's lane: validation accuracy {m['val_lane_accuracy']:.3f} ({m['val_lane_mirrored_accuracy']:.3f} mirrored), "
             f"distance MAE {m['val_lane_distance_mae_m']:.2f} m"
+        )
+    if m["time_capped"]:
+        print(
+            f"warning: the training stopped at --max-seconds {args.max_seconds:g} after {m['steps']} of {m['steps_planned']} "
+            f"steps ({args.epochs * m['steps'] / m['steps_planned']:.1f} of {args.epochs} epochs), its learning rate not "
+            "annealed: this model is under-trained and depends on the machine's speed; --max-seconds 0 trains every epoch"
         )
     return 0
 

@@ -37,8 +37,11 @@ class BuildConfig:
     perception_plain_seeds: str = "3-4"  #: ... and by the plain expert, straight at the obstacles
     val_tracks: str = "10-12"  #: the perceptions' threshold is chosen on these (training tracks, not trained on)
     perception_epochs: int = 6
-    perception_max_seconds: float = 1500.0
-    pass_perception_max_seconds: float = 1800.0
+    #: the perceptions' training time limits (s; None: none, every epoch is trained). 1 500 and 1 800 until 2026-12-22:
+    #: limits made the recipe depend on the machine's speed (on a slow day the lane perception stopped at its limit
+    #: mid-schedule, under-trained)
+    perception_max_seconds: float | None = None
+    pass_perception_max_seconds: float | None = None
     pilot_epochs: tuple[int, int, int] = (4, 4, 3)  #: the first pilot, after one and after two DAgger rounds
     lane_epochs: int = 3  #: each pilot's lane network
     drive_seconds: float | None = None  #: cap every recorded and collected drive (simulated s; None: the commands' own)
@@ -104,9 +107,9 @@ def steps(cfg: BuildConfig, jobs: int = 2) -> list[Step]:
         )
         return Step(name, what, parts, (name,))
 
-    def perception(name: str, max_s: float, recordings: tuple[str, ...], what: str) -> Step:
+    def perception(name: str, max_s: float | None, recordings: tuple[str, ...], what: str) -> Step:
         argv = ("agv", "train-perception", "--out", name, "--tracks", cfg.perception_tracks, "--seeds", cfg.perception_seeds,
-                "--plain-seeds", cfg.perception_plain_seeds, "--epochs", str(cfg.perception_epochs), "--max-seconds", str(max_s),
+                "--plain-seeds", cfg.perception_plain_seeds, "--epochs", str(cfg.perception_epochs), "--max-seconds", str(max_s or 0),
                 "--val-tracks", cfg.val_tracks, *scenery, *drive_cap)  # fmt: skip
         if recordings:  # the pass perception: it reads the car's own lane too (the pilot's lane wait)
             argv += ("--recordings", *recordings, "--recording-every", "1", "--recording-min-offset", "1")
