@@ -897,6 +897,8 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     assert rc == 2 and "also training tracks" in capsys.readouterr().err
     rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--tracks", "10020"])
     assert rc == 2 and "held out" in capsys.readouterr().err
+    rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--max-seconds", "-1"])
+    assert rc == 2 and "--max-seconds must be >= 0" in capsys.readouterr().err and not (tmp_path / "m").exists()
     rc = main(["agv", "train-pilot", str(tmp_path), "--perception", str(tmp_path / "nope"), "--out", str(tmp_path / "p")])
     assert rc == 2 and "nope" in capsys.readouterr().err
     rc = main(["agv", "record", "--out", str(tmp_path / "r"), "--scenarios", "lane_bx"])

@@ -259,6 +259,8 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
     from drivelab.errors import ConfigError
     from drivelab.sim.scenario import NAMED_SCENARIOS
 
+    if args.max_seconds < 0:  # before minutes of collecting
+        raise ValueError(f"--max-seconds must be >= 0 (0: no limit), got {args.max_seconds}")
     seeds = list(args.seeds) + list(args.plain_seeds or [])
     check_training_split(args.tracks, seeds, "train-perception")
     check_training_split(args.val_tracks, args.val_seeds, "train-perception validation")
@@ -282,10 +284,7 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
     if args.recordings:
         x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
-    if args.max_seconds < 0:
-        raise ValueError(f"--max-seconds must be >= 0 (0: no limit), got {args.max_seconds}")
-    limit = args.max_seconds or None
-    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=limit, lane=not args.no_lane)
+    net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds or None, lane=not args.no_lane)
     card = P.PerceptionCard(
         architecture=P.architecture_of(net),
         train_tracks=tuple(args.tracks),
