@@ -94,3 +94,19 @@ def test_a_failing_step_keeps_the_steps_before_it(tmp_path) -> None:  # noqa: AN
     with pytest.raises(DrivelabError, match="step 'perc' failed: drivelab agv train-perception"):
         build(out, bad, jobs=1)
     assert list(json.loads((out / BUILD_CARD).read_text())["steps"]) == ["rec"]
+
+
+def test_a_build_begun_with_the_old_time_limits_goes_on_and_its_remaining_perception_trains_every_epoch(tmp_path) -> None:  # noqa: ANN001
+    from drivelab.cli.agv_build import _read_card, _settings
+
+    now = _settings(BuildConfig(), 2)
+    then = {**now, "perception_max_seconds": 1500.0, "pass_perception_max_seconds": 1800.0}
+    done = {s: {"seconds": 1.0, "commands": []} for s in ("rec", "perc", "pilot")}
+    (tmp_path / BUILD_CARD).write_text(json.dumps({"format": "drivelab-agv-build", "format_version": 1, "config": then, "steps": done}))
+    card = _read_card(tmp_path, now)
+    # perc was trained with its limit and stays as it was; perc3, still to run, is written down as run without one
+    assert card["config"]["perception_max_seconds"] == 1500.0 and card["config"]["pass_perception_max_seconds"] is None
+    other = {**then, "pass_perception_max_seconds": 900.0}  # not the old recipe's value: refused, as any other setting
+    (tmp_path / BUILD_CARD).write_text(json.dumps({"format": "drivelab-agv-build", "format_version": 1, "config": other, "steps": done}))
+    with pytest.raises(FileFormatError, match="pass_perception_max_seconds: 900.0 then, None now"):
+        _read_card(tmp_path, now)

@@ -897,8 +897,15 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     assert rc == 2 and "also training tracks" in capsys.readouterr().err
     rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--tracks", "10020"])
     assert rc == 2 and "held out" in capsys.readouterr().err
-    rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--max-seconds", "-1"])
-    assert rc == 2 and "--max-seconds must be >= 0" in capsys.readouterr().err and not (tmp_path / "m").exists()
+    import drivelab.agv.perception
+
+    with pytest.MonkeyPatch.context() as mp:  # refused before any collecting
+        mp.setattr(drivelab.agv.perception, "collect", lambda *a, **k: pytest.fail("collected first"))
+        for bad, what in (("-1", "--max-seconds must be >= 0"), ("nan", "--max-seconds must be >= 0")):
+            rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--max-seconds", bad])
+            assert rc == 2 and what in capsys.readouterr().err
+        rc = main(["agv", "train-perception", "--out", str(tmp_path / "m"), "--epochs", "0"])
+        assert rc == 2 and "--epochs must be >= 1" in capsys.readouterr().err
     rc = main(["agv", "train-pilot", str(tmp_path), "--perception", str(tmp_path / "nope"), "--out", str(tmp_path / "p")])
     assert rc == 2 and "nope" in capsys.readouterr().err
     rc = main(["agv", "record", "--out", str(tmp_path / "r"), "--scenarios", "lane_bx"])

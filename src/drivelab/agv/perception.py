@@ -239,8 +239,9 @@ def train(
     the other lane (traced). The path head trains on the frames as they are (its label does not change under the
     mirror, but the pilot's measured perceptions never saw one).
 
-    ``max_seconds`` (None: no limit) stops the training early, mid-schedule (the learning rate not yet annealed): the
-    figures then say ``time_capped`` and how many of the ``steps_planned`` were done.
+    ``max_seconds`` (None: no limit; 0 stops after the first step — the CLI's ``--max-seconds 0`` means None) stops the
+    training early, mid-schedule (the learning rate not yet annealed): the figures then say ``time_capped`` and how many
+    of the ``steps_planned`` were done.
     """
     from tqdm import tqdm
 

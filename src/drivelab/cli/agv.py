@@ -259,8 +259,10 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
     from drivelab.errors import ConfigError
     from drivelab.sim.scenario import NAMED_SCENARIOS
 
-    if args.max_seconds < 0:  # before minutes of collecting
+    if not args.max_seconds >= 0:  # before minutes of collecting (nan too)
         raise ValueError(f"--max-seconds must be >= 0 (0: no limit), got {args.max_seconds}")
+    if args.epochs < 1:
+        raise ValueError(f"--epochs must be >= 1, got {args.epochs}")
     seeds = list(args.seeds) + list(args.plain_seeds or [])
     check_training_split(args.tracks, seeds, "train-perception")
     check_training_split(args.val_tracks, args.val_seeds, "train-perception validation")

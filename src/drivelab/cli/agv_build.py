@@ -25,6 +25,9 @@ BUILD_FORMAT, BUILD_FORMAT_VERSION, BUILD_CARD = "drivelab-agv-build", 1, "build
 #: the scenarios the DAgger rounds drive: the four where the pilot passes
 DAGGER_SCENARIOS = "lane_box,lane_cones,stopped_car,lane_blocked"
 PILOT_NAME = "pilot_d2"  #: the finished pilot's folder, under OUT
+#: settings whose old values (until 2026-12-22) do not keep a build from going on: a step already done keeps what it
+#: trained, one still to do trains every epoch. setting -> (its step, the old value)
+LIMITS_DROPPED = {"perception_max_seconds": ("perc", 1500.0), "pass_perception_max_seconds": ("perc3", 1800.0)}
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,11 @@ def _read_card(out: Path, settings: dict) -> dict:
     if not isinstance(card, dict) or card.get("format") != BUILD_FORMAT or not isinstance(card.get("steps"), dict):
         raise FileFormatError(path, f"expected a {BUILD_FORMAT!r} card with 'config' and 'steps'")
     was = card.get("config", {})
+    for key, (step, old) in LIMITS_DROPPED.items():  # a build begun with the old time limits goes on without them
+        if was.get(key) == old and settings.get(key) is None:
+            if step not in card["steps"]:  # the step is still to run, and runs without the limit
+                was[key] = settings[key]
+            settings = {k: v for k, v in settings.items() if k != key}
     changed = [f"{k}: {was.get(k)!r} then, {v!r} now" for k, v in settings.items() if was.get(k) != v]
     if changed:
         raise FileFormatError(path, f"this build was started with other settings ({'; '.join(changed)}); give those or another --out")
