@@ -40,6 +40,9 @@ def test_the_recipe_is_the_documented_one() -> None:
         BuildConfig(tracks="a-b")
     with pytest.raises(ValueError, match="epochs"):
         BuildConfig(pilot_epochs=(4, 0, 3))
+    for bad in (0.0, -5.0, float("nan")):  # refused at once, not at step 2 after the recording
+        with pytest.raises(ValueError, match="BuildConfig.perception_max_seconds must be > 0 or None"):
+            BuildConfig(perception_max_seconds=bad)
 
 
 def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_interruption(tmp_path, capfd) -> None:  # noqa: ANN001

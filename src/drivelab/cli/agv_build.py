@@ -63,8 +63,10 @@ class BuildConfig:
                 f"BuildConfig: epochs must be >= 1 (perception {self.perception_epochs}, pilots {self.pilot_epochs}, "
                 f"lane {self.lane_epochs})"
             )
-        if self.drive_seconds is not None and self.drive_seconds <= 0:
-            raise ValueError(f"BuildConfig.drive_seconds must be > 0 or None, got {self.drive_seconds}")
+        for f in ("drive_seconds", "perception_max_seconds", "pass_perception_max_seconds"):
+            value = getattr(self, f)
+            if value is not None and not value > 0:  # nan too
+                raise ValueError(f"BuildConfig.{f} must be > 0 or None, got {value}")
 
 
 @dataclass(frozen=True)
