@@ -240,8 +240,8 @@ def train(
     mirror, but the pilot's measured perceptions never saw one).
 
     ``max_seconds`` (None: no limit; 0 stops after the first step — the CLI's ``--max-seconds 0`` means None) stops the
-    training early, mid-schedule (the learning rate not yet annealed): the figures then say ``time_capped`` and how many
-    of the ``steps_planned`` were done.
+    training early, mid-schedule (the learning rate not yet annealed): the figures' ``steps`` are then fewer than their
+    ``steps_planned``.
     """
     from tqdm import tqdm
 
@@ -351,7 +351,6 @@ def train(
         "seconds": time.monotonic() - t0,
         "steps": done,
         "steps_planned": steps,
-        "time_capped": done < steps,
     }
 
 

@@ -316,7 +316,7 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
             f"the car's lane: validation accuracy {m['val_lane_accuracy']:.3f} ({m['val_lane_mirrored_accuracy']:.3f} mirrored), "
             f"distance MAE {m['val_lane_distance_mae_m']:.2f} m"
         )
-    if m["time_capped"]:
+    if m["steps"] < m["steps_planned"]:  # the limit stopped it
         print(
             f"warning: the training stopped at --max-seconds {args.max_seconds:g} after {m['steps']} of {m['steps_planned']} "
             f"steps ({args.epochs * m['steps'] / m['steps_planned']:.1f} of {args.epochs} epochs), its learning rate not "
