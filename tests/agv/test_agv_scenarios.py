@@ -5,11 +5,13 @@ from __future__ import annotations
 import pytest
 
 from drivelab.errors import ConfigError, UnknownNameError
-from drivelab.sim.avoidance import plan_avoidance
+from drivelab.sim.avoidance import obstacle_groups, plan_avoidance
 from drivelab.sim.scenario import (
     HELDOUT_SCENARIO_SEED_START,
     NAMED_SCENARIOS,
     SCENARIO_INFO,
+    Obstacle,
+    Scenario,
     ScenarioConfig,
     build_scenario,
     check_scenario_seeds,
@@ -61,3 +63,25 @@ def test_lane_scenarios_plan_a_pass_the_blocked_road_a_stop_and_the_shoulder_not
     assert blocked.stops and not blocked.passes
     assert not plan_avoidance(track, build_scenario(track, "shoulder", 10002), v).passes
     assert not plan_avoidance(track, build_scenario(track, "shoulder", 10002), v).stops
+
+
+def test_a_group_of_cones_or_a_line_across_the_road_is_one_hazard_and_groups_30_m_apart_are_not(track: Track) -> None:
+    L = track.length_m
+    for seed in range(10000, 10006):
+        cones = build_scenario(track, "lane_cones", seed)
+        assert len(cones.obstacles) >= 3 and set(obstacle_groups(cones, L)) == {0}, seed
+        line = build_scenario(track, "road_blocked", seed)
+        assert set(obstacle_groups(line, L)) == {0}, seed
+        blocked = build_scenario(track, "lane_blocked", seed)
+        groups = obstacle_groups(blocked, L)
+        starts = [i for i, g in enumerate(groups) if g == i]  # one per box, car or cone group, 30-70 m apart
+        firsts = [i for i, o in enumerate(blocked.obstacles) if i == 0 or o.s_m - blocked.obstacles[i - 1].s_m > 20.0]
+        assert starts == firsts, seed
+    lane = track.lane_offset_m
+    across_the_line = Scenario(
+        "x", (Obstacle("cone", 1.0, lane), Obstacle("box", 100.0, lane), Obstacle("cone", L - 2.0, lane), Obstacle("cone", L - 30.0, lane))
+    )
+    assert obstacle_groups(across_the_line, L) == (0, 1, 0, 3)  # 3 m apart over the start line: one group
+    moving = Scenario("y", (Obstacle("stopped_car", 50.0, lane, speed_mps=2.0), Obstacle("box", 52.0, lane)))
+    assert obstacle_groups(moving, L) == (0, 1)  # a vehicle that moves is a hazard of its own
+    assert obstacle_groups(Scenario("z", ()), L) == ()

@@ -95,6 +95,45 @@ def test_an_obstacle_hidden_beside_the_one_hit_is_not_due_but_a_later_one_never_
     assert blind.missed == [0, 2] and blind.lead_s == {}
 
 
+class _LosesTheCones(GroundTruthEstimator):
+    """Ground truth, but blind to every cone after the first (a camera that loses a taper once it is close)."""
+
+    def __init__(self, sim: Simulator) -> None:
+        super().__init__()
+        self.sim = sim
+
+    def estimate(self, observation):  # noqa: ANN001, ANN201
+        from drivelab.sim.avoidance import nearest_in_path
+
+        sim = self.sim
+        truth = nearest_in_path(sim.track, sim.scenario, sim.ground_truth, sim.config.vehicle)
+        hidden = truth is not None and truth.kind == "cone" and truth.index > 0
+        return ObstacleEstimate(False) if hidden else super().estimate(observation)
+
+
+def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() -> None:
+    from drivelab.driving.pilots import ExpertPilot
+
+    sim = Simulator(10008, CFG)
+    lane = sim.track.lane_offset_m
+    taper = tuple(Obstacle("cone", 60.0 + 3.0 * i, lane + 0.2 * i) for i in range(4))
+    sc = Scenario("taper", (*taper, Obstacle("box", 110.0, lane)), route_m=130.0)
+    part = WarningPart(_LosesTheCones(sim))
+    drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=40.0, parts=[part], scenario=sc, progress=False)
+    # the warning lapsed over cones 1-3, but the group was warned 2.1 s ahead: one hazard, one lead time
+    assert set(part.lead_s) == {0, 4} and part.due == {0, 4} and part.missed == []
+    assert min(part.lead_s.values()) >= 2.1
+    # a warning held from the first box on (hold_s: never lapses) warns of the second only once it is the one ahead,
+    # not from the moment the first one's warning came (the boxes stand 45 m apart)
+    two = Scenario("two", (Obstacle("box", 40.0, lane), Obstacle("box", 85.0, lane)), route_m=110.0)
+    held = WarningPart(GroundTruthEstimator(), WarningConfig(hold_s=1e9))
+    pilot = AvoidingExpertPilot(ExpertConfig(speed_mph=9.0))
+    drive(sim, pilot, laps=None, max_seconds=35.0, parts=[held], scenario=two, progress=False)
+    v = 9.0 * MPH_TO_MPS
+    assert set(held.lead_s) == {0, 1} and held.lead_s[0] >= 2.1
+    assert held.lead_s[1] <= held.false_m / v + 0.5  # the ground truth names a box in the path from 30 m on
+
+
 def test_warning_metrics_over_a_scenario_run() -> None:
     sim = Simulator(10009, CFG)
     run, _ = run_scenario(sim, AvoidingExpertPilot(ExpertConfig(speed_mph=9.0)), "lane_blocked", 8, 9.0 * MPH_TO_MPS)

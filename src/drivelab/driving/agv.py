@@ -40,7 +40,7 @@ from drivelab.driving.evaluate import Evaluation, unique_names
 from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import BasePart, DriveResult, Step, drive
 from drivelab.driving.pilots import PilotSpec
-from drivelab.sim.avoidance import ObstacleAhead, footprint_half, nearest_in_path, obstacles_ahead
+from drivelab.sim.avoidance import ObstacleAhead, footprint_half, nearest_in_path, obstacle_groups, obstacles_ahead
 from drivelab.sim.scenario import SCENARIO_INFO, ScenarioConfig, check_scenario_seeds, scenario_info
 from drivelab.sim.simulator import GroundTruth, SimConfig, Simulator
 from drivelab.sim.vehicle import VehicleConfig
@@ -181,10 +181,12 @@ class WarningEvent:
 class WarningPart(BasePart):
     """Runs an estimator and the warning logic each step; scores the warnings against the ground truth.
 
-    ``state`` is the current warning state (the dashboard reads it). An obstacle counts as *due*
-    once it is the nearest on the lane ahead within 2.4 s of driving (5 m when slow) and the bumper has not reached it;
-    its lead time is the ground-truth time to collision at its first warning. A warning with no
-    in-path obstacle within ``false_m`` ahead is a false warning.
+    ``state`` is the current warning state (the dashboard reads it). The hazards scored are the obstacle groups of
+    :func:`~drivelab.sim.avoidance.obstacle_groups` (a box, a stopped car, a group of cones, a line across the road;
+    each named by its lowest obstacle index). A group counts as *due* once one of its standing obstacles is the nearest
+    in the car's path within 2.4 s of driving (5 m when slow) and the bumper has not reached it; its lead time is the
+    ground-truth time to collision at its first warning — once warned, a group of cones is not warned again cone by
+    cone. A warning with no in-path obstacle within ``false_m`` ahead is a false warning.
     """
 
     def __init__(self, estimator: ObstacleEstimator | None = None, config: WarningConfig | None = None, false_m: float = 30.0) -> None:
@@ -194,8 +196,8 @@ class WarningPart(BasePart):
         self.state = "clear"
         self.estimate = ObstacleEstimate(False)
         self.events: list[WarningEvent] = []
-        self.lead_s: dict[int, float] = {}  #: obstacle index -> lead time (ground-truth TTC at its first warning)
-        self.due: set[int] = set()  #: static in-path obstacles that were approached (they had to be warned)
+        self.lead_s: dict[int, float] = {}  #: obstacle group -> lead time (ground-truth TTC at its first warning)
+        self.due: set[int] = set()  #: groups of standing in-path obstacles that were approached (they had to be warned)
         self.distance_m = 0.0
 
     def start(self, sim: Simulator) -> None:
@@ -205,6 +207,7 @@ class WarningPart(BasePart):
         self.state, self.events, self.lead_s, self.due, self.distance_m = "clear", [], {}, set(), 0.0
         self._last_progress = 0.0
         self._episode: dict[int, float] = {}
+        self._group = obstacle_groups(sim.scenario, sim.track.length_m)
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
         return tuple(self.estimator.cameras)
@@ -219,21 +222,25 @@ class WarningPart(BasePart):
         sc = step.sim.scenario
         truth = nearest_in_path(step.sim.track, sc, gt, step.sim.config.vehicle, max_distance_m=self.false_m) if sc.obstacles else None
         ttc = truth.distance_m / gt.speed_mps if truth is not None and gt.speed_mps > 0.1 else math.inf
+        group = self._group[truth.index] if truth is not None else -1
         if truth is not None and truth.speed_mps == 0.0 and 0.0 <= truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
             # due while still ahead: one that is nearest only once the bumper is past its near edge stood beside the one
-            # just hit (a car beside a car, the last cone of a taper), hidden by it, and the car is already on it
-            self.due.add(truth.index)
+            # just hit (a car beside a car), hidden by it, and the car is already on it
+            self.due.add(group)
         if prev == "clear" and self.state != "clear":
-            # a warning episode starts: it covers every obstacle on the lane ahead (a group of cones is warned once)
-            self._episode = {
-                o.index: max(o.distance_m, 0.0) / gt.speed_mps if gt.speed_mps > 0.1 else math.inf
-                for o in obstacles_ahead(step.sim.track, sc, gt, step.sim.config.vehicle)
-                if o.in_lane and 0.0 <= o.distance_m <= 60.0
-            }
+            # a warning episode starts; it is the warning of the next group on the lane ahead, which the car's path may
+            # meet only later (the first cones of a taper stand at the road's edge), not of any group behind that one
+            lane = next(
+                (o for o in obstacles_ahead(step.sim.track, sc, gt, step.sim.config.vehicle) if o.in_lane and 0.0 <= o.distance_m <= 60.0),
+                None,
+            )  # fmt: skip
+            self._episode = {}
+            if lane is not None:
+                self._episode[self._group[lane.index]] = lane.distance_m / gt.speed_mps if gt.speed_mps > 0.1 else math.inf
         elif self.state == "clear":
             self._episode = {}
-        if self.state != "clear" and truth is not None and truth.index not in self.lead_s:
-            self.lead_s[truth.index] = self._episode.get(truth.index, max(ttc, 0.0))
+        if self.state != "clear" and truth is not None and group not in self.lead_s:
+            self.lead_s[group] = self._episode.get(group, max(ttc, 0.0))
         if WARN_STATES.index(self.state) > WARN_STATES.index(prev):
             self.events.append(
                 WarningEvent(gt.time_s, self.state, -1 if truth is None else truth.index, ttc, truth.distance_m if truth else math.inf)
@@ -241,7 +248,7 @@ class WarningPart(BasePart):
 
     @property
     def missed(self) -> list[int]:
-        """Static in-path obstacles approached without any warning before."""
+        """Groups of standing in-path obstacles approached without any warning before."""
         return sorted(self.due - set(self.lead_s))
 
     @property

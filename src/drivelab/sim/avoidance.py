@@ -140,6 +140,35 @@ def nearest_in_lane(
     return None
 
 
+#: standing obstacles closer than this along the road (edge to edge) are one hazard: a car cannot get back into its lane
+#: between them (the cones of a taper stand 2.5-4 m apart; the obstacles of a blocked lane 30-70 m)
+GROUP_GAP_M = 5.0
+
+
+def obstacle_groups(scenario: Scenario, track_length_m: float, gap_m: float = GROUP_GAP_M) -> tuple[int, ...]:
+    """For each obstacle of ``scenario``, its group: the lowest index among the standing obstacles chained to it by gaps
+    along the road of at most ``gap_m`` (edge to edge, across the whole road). A moving obstacle is a group of its own.
+
+    A group of cones, a line across the road: one hazard, warned once (the issue's "a group of cones" is one obstacle).
+    """
+    L = track_length_m
+    group = list(range(len(scenario.obstacles)))
+    order = sorted((ob.s_m % L, footprint_half(ob)[0], i) for i, ob in enumerate(scenario.obstacles) if ob.speed_mps == 0.0)
+    n = len(order)
+    gap_after = [(order[(k + 1) % n][0] - order[k][0]) % L - order[k][1] - order[(k + 1) % n][1] for k in range(n)]
+    # begin after the widest gap, so that a group across the track's start line is not split in two
+    first = (max(range(n), key=gap_after.__getitem__) + 1) if n else 0
+    run: list[int] = []
+    for j in range(n):
+        k = (first + j) % n
+        run.append(order[k][2])
+        if gap_after[k] > gap_m or j == n - 1:
+            for i in run:
+                group[i] = min(run)
+            run = []
+    return tuple(group)
+
+
 @dataclass(frozen=True)
 class Pass:
     """One planned manoeuvre: a plateau of lateral offset ``offset_m`` over [start_m, end_m] of travelled arc length."""
