@@ -6,7 +6,7 @@
 
 Scenario seeds 20000+ are held out and named by no test. Prints the usual table and the AGV
 table (route completion, driving score, collisions per km by kind, stops, return to the lane,
-warning lead time, missed obstacles, false warnings per km) and the wall time.
+warning lead time and missed hazards — an obstacle, or a group of cones — false warnings per km) and the wall time.
 """
 
 from __future__ import annotations

@@ -82,6 +82,12 @@ def test_a_group_of_cones_or_a_line_across_the_road_is_one_hazard_and_groups_30_
         "x", (Obstacle("cone", 1.0, lane), Obstacle("box", 100.0, lane), Obstacle("cone", L - 2.0, lane), Obstacle("cone", L - 30.0, lane))
     )
     assert obstacle_groups(across_the_line, L) == (0, 1, 0, 3)  # 3 m apart over the start line: one group
+    unwrapped = Scenario("w", (Obstacle("cone", -1.0, lane), Obstacle("cone", L + 2.0, lane), Obstacle("box", 60.0, lane)))
+    assert obstacle_groups(unwrapped, L) == (0, 0, 2)  # positions are taken modulo the track's length
+    # a cone beside a stopped car (4.4 m long) and a box 4.8 m beyond the car's end: the gap is from the car's end
+    beside = Scenario("b", (Obstacle("stopped_car", 100.0, lane), Obstacle("cone", 100.5, -lane), Obstacle("box", 107.5, lane)))
+    assert obstacle_groups(beside, L) == (0, 0, 0)
+    assert obstacle_groups(beside, L, gap_m=4.0) == (0, 0, 2)
     moving = Scenario("y", (Obstacle("stopped_car", 50.0, lane, speed_mps=2.0), Obstacle("box", 52.0, lane)))
     assert obstacle_groups(moving, L) == (0, 1)  # a vehicle that moves is a hazard of its own
     assert obstacle_groups(Scenario("z", ()), L) == ()

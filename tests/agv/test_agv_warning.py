@@ -15,6 +15,7 @@ from drivelab.driving.agv import (
     run_scenario,
 )
 from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.sim.avoidance import obstacle_groups
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Obstacle, Scenario
 from drivelab.sim.simulator import SimConfig, Simulator
@@ -80,35 +81,35 @@ class _Blind(GroundTruthEstimator):
         return ObstacleEstimate(False)
 
 
-def test_an_obstacle_hidden_beside_the_one_hit_is_not_due_but_a_later_one_never_warned_is_missed() -> None:
+def test_a_box_hidden_behind_the_one_hit_is_part_of_its_hazard_and_a_later_one_never_warned_is_missed() -> None:
     from drivelab.driving.pilots import ExpertPilot
 
     sim = Simulator(10008, CFG)
     lane = sim.track.lane_offset_m
-    # box 1 stands 0.3 m behind box 0: nearest only once the bumper is on box 0; box 2 is 40 m on
+    # box 1 stands 0.3 m behind box 0 (nearest only once the bumper is on box 0): one hazard; box 2 is 40 m on
     sc = Scenario("hidden", (Obstacle("box", 60.0, lane), Obstacle("box", 60.3, lane), Obstacle("box", 100.0, lane)), route_m=120.0)
+    assert obstacle_groups(sc, sim.track.length_m) == (0, 0, 2)
     part = WarningPart(_BlindUpClose())
     drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=35.0, parts=[part], scenario=sc, progress=False)
-    assert 1 not in part.due and part.missed == [] and {0, 2} <= set(part.lead_s)
-    blind = WarningPart(_Blind())  # never warns: the two boxes that stand ahead are missed, the hidden one is not due
+    assert part.due == {0, 2} and part.missed == [] and set(part.lead_s) == {0, 2}
+    blind = WarningPart(_Blind())  # never warns: both hazards are missed
     drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=35.0, parts=[blind], scenario=sc, progress=False)
     assert blind.missed == [0, 2] and blind.lead_s == {}
 
 
 class _LosesTheCones(GroundTruthEstimator):
-    """Ground truth, but blind to every cone after the first (a camera that loses a taper once it is close)."""
+    """Ground truth, but blind to the obstacles ``hidden`` (a camera that loses a taper's later cones once it is close)."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: Simulator, hidden: tuple[int, ...] = (1, 2, 3)) -> None:
         super().__init__()
-        self.sim = sim
+        self.sim, self.hidden = sim, hidden
 
     def estimate(self, observation):  # noqa: ANN001, ANN201
         from drivelab.sim.avoidance import nearest_in_path
 
         sim = self.sim
         truth = nearest_in_path(sim.track, sim.scenario, sim.ground_truth, sim.config.vehicle)
-        hidden = truth is not None and truth.kind == "cone" and truth.index > 0
-        return ObstacleEstimate(False) if hidden else super().estimate(observation)
+        return ObstacleEstimate(False) if truth is not None and truth.index in self.hidden else super().estimate(observation)
 
 
 def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() -> None:
@@ -132,6 +133,10 @@ def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() 
     v = 9.0 * MPH_TO_MPS
     assert set(held.lead_s) == {0, 1} and held.lead_s[0] >= 2.1
     assert held.lead_s[1] <= held.false_m / v + 0.5  # the ground truth names a box in the path from 30 m on
+    # ... as long as the camera sees it: a warning held on while it sees nothing there warns of nothing
+    blind_to_the_second = WarningPart(_LosesTheCones(sim, hidden=(1,)), WarningConfig(hold_s=1e9))
+    drive(sim, pilot, laps=None, max_seconds=35.0, parts=[blind_to_the_second], scenario=two, progress=False)
+    assert set(blind_to_the_second.lead_s) == {0} and blind_to_the_second.missed == [1]
 
 
 def test_warning_metrics_over_a_scenario_run() -> None:

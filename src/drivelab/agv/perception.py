@@ -519,7 +519,7 @@ def calibrate(
     are traced; then the drive is replayed (the expert's driving does not depend on the warning,
     so the replay is the same drive) with each threshold through the real
     :class:`~drivelab.driving.agv.WarningPart`. The choice: among thresholds with at most
-    ``max_false_per_km`` false warnings per km, the fewest missed obstacles, then the longest
+    ``max_false_per_km`` false warnings per km, the fewest missed hazards (obstacle groups), then the longest
     worst lead time, then the higher threshold; if none is that quiet, the quietest.
     """
     from tqdm import tqdm

@@ -8,8 +8,9 @@ real systems have (ISO 15623, AGV safety scanners): ``warning`` when the time to
 drops below ``ttc_warn_s`` (2.4 s) or the obstacle enters the speed-dependent warning field;
 ``stop`` when it enters the protective field, the stopping distance at the current speed
 (reaction + braking) plus a margin. :class:`WarningPart` runs it in the drive loop and scores
-it against the ground truth: the lead time (ground-truth time to collision when the warning
-came), missed obstacles and false warnings.
+it against the ground truth, per hazard (an obstacle, or a group of them: the cones of a taper):
+the lead time (ground-truth time to collision when the warning came), missed hazards and false
+warnings.
 
 **Metrics.** :class:`ScenarioMetricsPart` watches a drive: collisions counted once per
 obstacle, stops (correct when the scenario asks for one and an obstacle blocks the lane ahead,
@@ -185,8 +186,9 @@ class WarningPart(BasePart):
     :func:`~drivelab.sim.avoidance.obstacle_groups` (a box, a stopped car, a group of cones, a line across the road;
     each named by its lowest obstacle index). A group counts as *due* once one of its standing obstacles is the nearest
     in the car's path within 2.4 s of driving (5 m when slow) and the bumper has not reached it; its lead time is the
-    ground-truth time to collision at its first warning — once warned, a group of cones is not warned again cone by
-    cone. A warning with no in-path obstacle within ``false_m`` ahead is a false warning.
+    ground-truth time to collision of its nearest obstacle in the path at its first warning — once warned, a group of
+    cones is not warned again cone by cone. A warning with no in-path obstacle within ``false_m`` ahead is a false
+    warning.
     """
 
     def __init__(self, estimator: ObstacleEstimator | None = None, config: WarningConfig | None = None, false_m: float = 30.0) -> None:
@@ -206,7 +208,6 @@ class WarningPart(BasePart):
         self.estimate = ObstacleEstimate(False)
         self.state, self.events, self.lead_s, self.due, self.distance_m = "clear", [], {}, set(), 0.0
         self._last_progress = 0.0
-        self._episode: dict[int, float] = {}
         self._group = obstacle_groups(sim.scenario, sim.track.length_m)
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
@@ -224,23 +225,13 @@ class WarningPart(BasePart):
         ttc = truth.distance_m / gt.speed_mps if truth is not None and gt.speed_mps > 0.1 else math.inf
         group = self._group[truth.index] if truth is not None else -1
         if truth is not None and truth.speed_mps == 0.0 and 0.0 <= truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
-            # due while still ahead: one that is nearest only once the bumper is past its near edge stood beside the one
-            # just hit (a car beside a car), hidden by it, and the car is already on it
+            # due while still ahead of the bumper: a group the car cuts into from the side, first in its path when the
+            # bumper is already beside it, could not have been warned of
             self.due.add(group)
-        if prev == "clear" and self.state != "clear":
-            # a warning episode starts; it is the warning of the next group on the lane ahead, which the car's path may
-            # meet only later (the first cones of a taper stand at the road's edge), not of any group behind that one
-            lane = next(
-                (o for o in obstacles_ahead(step.sim.track, sc, gt, step.sim.config.vehicle) if o.in_lane and 0.0 <= o.distance_m <= 60.0),
-                None,
-            )  # fmt: skip
-            self._episode = {}
-            if lane is not None:
-                self._episode[self._group[lane.index]] = lane.distance_m / gt.speed_mps if gt.speed_mps > 0.1 else math.inf
-        elif self.state == "clear":
-            self._episode = {}
-        if self.state != "clear" and truth is not None and group not in self.lead_s:
-            self.lead_s[group] = self._episode.get(group, max(ttc, 0.0))
+        if self.state != "clear" and self.estimate.in_path and truth is not None and group not in self.lead_s:
+            # the group's warning: the first step it is in the path while the warning is on and the camera sees something
+            # there (a warning still on from the group before counts from the moment this one comes into the path)
+            self.lead_s[group] = max(ttc, 0.0)
         if WARN_STATES.index(self.state) > WARN_STATES.index(prev):
             self.events.append(
                 WarningEvent(gt.time_s, self.state, -1 if truth is None else truth.index, ttc, truth.distance_m if truth else math.inf)
@@ -374,8 +365,8 @@ class ScenarioRun:
     unnecessary_stops: int
     min_clearance_m: float
     returns: list[ReturnToLane]
-    lead_times_s: list[float]
-    missed: int
+    lead_times_s: list[float]  #: one per warned hazard (an obstacle group of ``obstacle_groups``), by its lowest index
+    missed: int  #: hazards (obstacle groups) approached and never warned of
     false_warnings: int
     warnings_distance_m: float
     off_road_steps: int

@@ -140,8 +140,8 @@ def nearest_in_lane(
     return None
 
 
-#: standing obstacles closer than this along the road (edge to edge) are one hazard: a car cannot get back into its lane
-#: between them (the cones of a taper stand 2.5-4 m apart; the obstacles of a blocked lane 30-70 m)
+#: standing obstacles at most this far apart along the road (edge to edge) are one hazard: a car cannot get back into its
+#: lane between them (the cones of a taper stand 2.5-4 m apart; the obstacles of a blocked lane 30-70 m)
 GROUP_GAP_M = 5.0
 
 
@@ -154,18 +154,25 @@ def obstacle_groups(scenario: Scenario, track_length_m: float, gap_m: float = GR
     L = track_length_m
     group = list(range(len(scenario.obstacles)))
     order = sorted((ob.s_m % L, footprint_half(ob)[0], i) for i, ob in enumerate(scenario.obstacles) if ob.speed_mps == 0.0)
+    if not order:
+        return tuple(group)
     n = len(order)
+    # begin after the widest gap between neighbours, so that a group across the track's start line is not split in two
     gap_after = [(order[(k + 1) % n][0] - order[k][0]) % L - order[k][1] - order[(k + 1) % n][1] for k in range(n)]
-    # begin after the widest gap, so that a group across the track's start line is not split in two
-    first = (max(range(n), key=gap_after.__getitem__) + 1) if n else 0
-    run: list[int] = []
+    first = max(range(n), key=gap_after.__getitem__) + 1
+    base = order[first % n][0]
+    runs: list[list[int]] = []
+    far = -math.inf  # the farthest far edge of the group so far (a cone beside a long car is measured from the car's end)
     for j in range(n):
-        k = (first + j) % n
-        run.append(order[k][2])
-        if gap_after[k] > gap_m or j == n - 1:
-            for i in run:
-                group[i] = min(run)
-            run = []
+        s, h, i = order[(first + j) % n]
+        u = (s - base) % L  # along the road from where the chain began
+        if u - h - far > gap_m:
+            runs.append([])
+        runs[-1].append(i)
+        far = max(far, u + h)
+    for run in runs:
+        for i in run:
+            group[i] = min(run)
     return tuple(group)
 
 
