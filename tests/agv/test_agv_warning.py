@@ -139,6 +139,21 @@ def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() 
     assert set(blind_to_the_second.lead_s) == {0} and blind_to_the_second.missed == [1]
 
 
+def test_the_time_to_collision_with_a_slower_vehicle_is_its_distance_over_the_closing_speed() -> None:
+    from drivelab.driving.pilots import ExpertPilot
+
+    sim = Simulator(10008, CFG)
+    slower = Obstacle("stopped_car", 50.0, sim.track.lane_offset_m, speed_mps=2.0)
+    part = WarningPart(GroundTruthEstimator())
+    drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=20.0, parts=[part], progress=False,
+          scenario=Scenario("slower", (slower,), route_m=200.0))  # fmt: skip
+    first = part.events[0]
+    v = 9.0 * MPH_TO_MPS  # the expert's cruise: it closes at v - 2 m/s, not at v
+    assert first.ttc_s == pytest.approx(first.distance_m / (v - 2.0), rel=0.1)
+    assert first.ttc_s > 1.5 * first.distance_m / v
+    assert part.lead_s[0] == pytest.approx(first.ttc_s) and part.due == set()  # a moving vehicle is no standing hazard
+
+
 def test_warning_metrics_over_a_scenario_run() -> None:
     sim = Simulator(10009, CFG)
     run, _ = run_scenario(sim, AvoidingExpertPilot(ExpertConfig(speed_mph=9.0)), "lane_blocked", 8, 9.0 * MPH_TO_MPS)

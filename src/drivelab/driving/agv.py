@@ -175,7 +175,7 @@ class WarningEvent:
     time_s: float
     state: str  #: warning or stop
     obstacle: int  #: the in-path obstacle (ground truth) it refers to, -1: none (a false warning)
-    ttc_s: float  #: ground-truth time to collision at that moment (distance / speed)
+    ttc_s: float  #: ground-truth time to collision at that moment (distance / closing speed; inf: not closing)
     distance_m: float  #: ground-truth distance
 
 
@@ -222,7 +222,9 @@ class WarningPart(BasePart):
         self.state = self.logic.update(self.estimate, gt.speed_mps, gt.time_s)
         sc = step.sim.scenario
         truth = nearest_in_path(step.sim.track, sc, gt, step.sim.config.vehicle, max_distance_m=self.false_m) if sc.obstacles else None
-        ttc = truth.distance_m / gt.speed_mps if truth is not None and gt.speed_mps > 0.1 else math.inf
+        # range over range rate, as a forward-collision warning's TTC: a vehicle moving ahead closes at the speed difference
+        closing_mps = gt.speed_mps - truth.speed_mps if truth is not None else 0.0
+        ttc = truth.distance_m / closing_mps if truth is not None and closing_mps > 0.1 else math.inf
         group = self._group[truth.index] if truth is not None else -1
         if truth is not None and truth.speed_mps == 0.0 and 0.0 <= truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
             # due while still ahead of the bumper: a group the car cuts into from the side, first in its path when the
