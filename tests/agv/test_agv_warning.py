@@ -14,7 +14,7 @@ from drivelab.driving.agv import (
     driving_score,
     run_scenario,
 )
-from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
 from drivelab.sim.avoidance import obstacle_groups
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Obstacle, Scenario
@@ -152,6 +152,42 @@ def test_the_time_to_collision_with_a_slower_vehicle_is_its_distance_over_the_cl
     assert first.ttc_s == pytest.approx(first.distance_m / (v - 2.0), rel=0.1)
     assert first.ttc_s > 1.5 * first.distance_m / v
     assert part.lead_s[0] == pytest.approx(first.ttc_s) and part.due == set()  # a moving vehicle is no standing hazard
+
+
+class _BlindWhileMoving(GroundTruthEstimator):
+    """Ground truth, but only once the car stands (a camera that sees the box too late)."""
+
+    def __init__(self, sim: Simulator) -> None:
+        super().__init__()
+        self.sim = sim
+
+    def estimate(self, observation):  # noqa: ANN001, ANN201
+        return super().estimate(observation) if self.sim.ground_truth.speed_mps < 0.05 else ObstacleEstimate(False)
+
+
+class _BrakesLate(ExpertPilot):
+    """The plain expert, braking hard once its bumper is 2 m from anything in its path."""
+
+    def act(self, observation):  # noqa: ANN001, ANN201
+        from drivelab.sim.avoidance import nearest_in_path
+        from drivelab.types import Controls
+
+        controls = super().act(observation)
+        truth = nearest_in_path(observation.track, observation.scenario, observation.ground_truth)
+        return Controls(0.0, controls.steering, 1.0) if truth is not None and truth.distance_m < 2.0 else controls
+
+
+def test_a_warning_that_comes_only_once_the_car_stands_is_scored_at_the_ttc_the_approach_fell_to() -> None:
+    sim = Simulator(10008, CFG)
+    box = Scenario("box", (Obstacle("box", 60.0, sim.track.lane_offset_m),), route_m=90.0)
+    late = WarningPart(_BlindWhileMoving(sim))
+    drive(sim, _BrakesLate(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=25.0, parts=[late], scenario=box, progress=False)
+    # standing within the warning field of a standing car, it warns: the TTC then is inf, but the approach fell below 1 s
+    assert sim.ground_truth.speed_mps < 0.05 and late.due == {0} and late.events
+    assert set(late.lead_s) == {0} and 0.0 <= late.lead_s[0] < 1.0
+    on_time = WarningPart(GroundTruthEstimator())
+    drive(sim, _BrakesLate(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=25.0, parts=[on_time], scenario=box, progress=False)
+    assert on_time.lead_s[0] >= 2.1
 
 
 def test_warning_metrics_over_a_scenario_run() -> None:

@@ -186,9 +186,9 @@ class WarningPart(BasePart):
     :func:`~drivelab.sim.avoidance.obstacle_groups` (a box, a stopped car, a group of cones, a line across the road;
     each named by its lowest obstacle index). A group counts as *due* once one of its standing obstacles is the nearest
     in the car's path within 2.4 s of driving (5 m when slow) and the bumper has not reached it; its lead time is the
-    ground-truth time to collision of its nearest obstacle in the path at its first warning — once warned, a group of
-    cones is not warned again cone by cone. A warning with no in-path obstacle within ``false_m`` ahead is a false
-    warning.
+    ground-truth time to collision (distance over closing speed) of its nearest obstacle in the path at its first
+    warning, or the lowest it fell to before, if lower — once warned, a group of cones is not warned again cone by
+    cone. A warning with no in-path obstacle within ``false_m`` ahead is a false warning.
     """
 
     def __init__(self, estimator: ObstacleEstimator | None = None, config: WarningConfig | None = None, false_m: float = 30.0) -> None:
@@ -209,6 +209,7 @@ class WarningPart(BasePart):
         self.state, self.events, self.lead_s, self.due, self.distance_m = "clear", [], {}, set(), 0.0
         self._last_progress = 0.0
         self._group = obstacle_groups(sim.scenario, sim.track.length_m)
+        self._lowest_ttc_s: dict[int, float] = {}  # group -> its lowest TTC while in the path and not yet warned of
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
         return tuple(self.estimator.cameras)
@@ -230,10 +231,15 @@ class WarningPart(BasePart):
             # due while still ahead of the bumper: a group the car cuts into from the side, first in its path when the
             # bumper is already beside it, could not have been warned of
             self.due.add(group)
-        if self.state != "clear" and self.estimate.in_path and truth is not None and group not in self.lead_s:
-            # the group's warning: the first step it is in the path while the warning is on and the camera sees something
-            # there (a warning still on from the group before counts from the moment this one comes into the path)
-            self.lead_s[group] = max(ttc, 0.0)
+        if truth is not None and group not in self.lead_s:
+            if self.state != "clear" and self.estimate.in_path:
+                # the group's warning: the first step it is in the path while the warning is on and the camera sees
+                # something there (a warning still on from the group before counts from the moment this one comes into
+                # the path); scored at the lowest TTC the approach fell to before it: a car that slowed or stopped
+                # unwarned (the TTC of a standing car is inf) was warned that late, not with all the time in the world
+                self.lead_s[group] = max(min(ttc, self._lowest_ttc_s.pop(group, math.inf)), 0.0)
+            else:
+                self._lowest_ttc_s[group] = min(ttc, self._lowest_ttc_s.get(group, math.inf))
         if WARN_STATES.index(self.state) > WARN_STATES.index(prev):
             self.events.append(
                 WarningEvent(gt.time_s, self.state, -1 if truth is None else truth.index, ttc, truth.distance_m if truth else math.inf)
