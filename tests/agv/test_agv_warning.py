@@ -15,12 +15,12 @@ from drivelab.driving.agv import (
     run_scenario,
 )
 from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
-from drivelab.sim.avoidance import obstacle_groups
+from drivelab.sim.avoidance import nearest_in_path, obstacle_groups
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Obstacle, Scenario
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.sim.world import WorldConfig
-from drivelab.types import MPH_TO_MPS
+from drivelab.types import MPH_TO_MPS, Controls
 
 CFG = SimConfig(world=WorldConfig(scenery=False))
 
@@ -82,8 +82,6 @@ class _Blind(GroundTruthEstimator):
 
 
 def test_a_box_hidden_behind_the_one_hit_is_part_of_its_hazard_and_a_later_one_never_warned_is_missed() -> None:
-    from drivelab.driving.pilots import ExpertPilot
-
     sim = Simulator(10008, CFG)
     lane = sim.track.lane_offset_m
     # box 1 stands 0.3 m behind box 0 (nearest only once the bumper is on box 0): one hazard; box 2 is 40 m on
@@ -105,16 +103,12 @@ class _LosesTheCones(GroundTruthEstimator):
         self.sim, self.hidden = sim, hidden
 
     def estimate(self, observation):  # noqa: ANN001, ANN201
-        from drivelab.sim.avoidance import nearest_in_path
-
         sim = self.sim
         truth = nearest_in_path(sim.track, sim.scenario, sim.ground_truth, sim.config.vehicle)
         return ObstacleEstimate(False) if truth is not None and truth.index in self.hidden else super().estimate(observation)
 
 
 def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() -> None:
-    from drivelab.driving.pilots import ExpertPilot
-
     sim = Simulator(10008, CFG)
     lane = sim.track.lane_offset_m
     taper = tuple(Obstacle("cone", 60.0 + 3.0 * i, lane + 0.2 * i) for i in range(4))
@@ -140,8 +134,6 @@ def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() 
 
 
 def test_the_time_to_collision_with_a_slower_vehicle_is_its_distance_over_the_closing_speed() -> None:
-    from drivelab.driving.pilots import ExpertPilot
-
     sim = Simulator(10008, CFG)
     slower = Obstacle("stopped_car", 50.0, sim.track.lane_offset_m, speed_mps=2.0)
     part = WarningPart(GroundTruthEstimator())
@@ -169,9 +161,6 @@ class _BrakesLate(ExpertPilot):
     """The plain expert, braking hard once its bumper is 2 m from anything in its path."""
 
     def act(self, observation):  # noqa: ANN001, ANN201
-        from drivelab.sim.avoidance import nearest_in_path
-        from drivelab.types import Controls
-
         controls = super().act(observation)
         truth = nearest_in_path(observation.track, observation.scenario, observation.ground_truth)
         return Controls(0.0, controls.steering, 1.0) if truth is not None and truth.distance_m < 2.0 else controls

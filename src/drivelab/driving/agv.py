@@ -223,10 +223,12 @@ class WarningPart(BasePart):
         self.state = self.logic.update(self.estimate, gt.speed_mps, gt.time_s)
         sc = step.sim.scenario
         truth = nearest_in_path(step.sim.track, sc, gt, step.sim.config.vehicle, max_distance_m=self.false_m) if sc.obstacles else None
-        # range over range rate, as a forward-collision warning's TTC: a vehicle moving ahead closes at the speed difference
-        closing_mps = gt.speed_mps - truth.speed_mps if truth is not None else 0.0
-        ttc = truth.distance_m / closing_mps if truth is not None and closing_mps > 0.1 else math.inf
-        group = self._group[truth.index] if truth is not None else -1
+        ttc, group = math.inf, -1
+        if truth is not None:
+            # range over range rate, as a forward-collision warning's TTC: a vehicle moving ahead closes at the speed difference
+            closing_mps = gt.speed_mps - truth.speed_mps
+            ttc = truth.distance_m / closing_mps if closing_mps > 0.1 else math.inf
+            group = self._group[truth.index]
         if truth is not None and truth.speed_mps == 0.0 and 0.0 <= truth.distance_m <= max(gt.speed_mps * 2.4, 5.0):
             # due while still ahead of the bumper: a group the car cuts into from the side, first in its path when the
             # bumper is already beside it, could not have been warned of
