@@ -169,3 +169,22 @@ def test_a_training_stopped_by_its_time_limit_says_so_and_one_without_a_limit_tr
     assert whole["steps"] == whole["steps_planned"] == 2 * 3  # 90 training frames, batches of 30
     _, cut = P.train(x, y, epochs=2, batch=30, progress=False, max_seconds=1e-9)
     assert cut["steps"] == 1 and cut["steps_planned"] == 6
+
+
+def test_the_same_frames_train_the_same_network_whatever_their_memory_layout() -> None:
+    pytest.importorskip("torch")
+    import torch
+
+    from drivelab.agv import perception as P
+
+    # collect() stacks preprocess()'s channels-last views, from_recordings() fills a C-ordered array, and a mix of the
+    # two concatenates to C order: the convolutions' sums depend on the layout, so the same seed gave other networks
+    rng = np.random.default_rng(2)
+    hwc = rng.integers(0, 255, (96, 80, 160, 3), dtype=np.uint8)
+    channels_last = hwc.transpose(0, 3, 1, 2)
+    assert not channels_last.flags.c_contiguous
+    y = np.stack([rng.integers(0, 2, 96), rng.random(96)], axis=1).astype(np.float32)
+    a, ma = P.train(channels_last, y, epochs=1, batch=32, progress=False, max_seconds=None)
+    b, mb = P.train(np.ascontiguousarray(channels_last), y, epochs=1, batch=32, progress=False, max_seconds=None)
+    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+    assert ma["val_accuracy"] == mb["val_accuracy"] and ma["val_distance_mae_m"] == mb["val_distance_mae_m"]

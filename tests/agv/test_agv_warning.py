@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from drivelab.driving import drive
@@ -131,6 +133,22 @@ def test_a_group_of_cones_is_warned_once_and_a_later_group_by_its_own_warning() 
     blind_to_the_second = WarningPart(_LosesTheCones(sim, hidden=(1,)), WarningConfig(hold_s=1e9))
     drive(sim, pilot, laps=None, max_seconds=35.0, parts=[blind_to_the_second], scenario=two, progress=False)
     assert set(blind_to_the_second.lead_s) == {0} and blind_to_the_second.missed == [1]
+
+
+def test_a_taper_that_begins_outside_the_path_is_one_hazard_named_by_its_first_cone() -> None:
+    sim = Simulator(10008, CFG)
+    lane = sim.track.lane_offset_m
+    out = math.copysign(1.0, lane)  # toward the car's shoulder
+    # from beside the road into the car's lane: cone 0 is never in the path, the hazard is still the whole taper
+    taper = tuple(Obstacle("cone", 60.0 + 3.0 * i, lane + out * (2.4 - 0.8 * i)) for i in range(4))
+    sc = Scenario("taper from the shoulder", taper, route_m=90.0)
+    assert obstacle_groups(sc, sim.track.length_m) == (0, 0, 0, 0)
+    part = WarningPart(GroundTruthEstimator())
+    drive(sim, ExpertPilot(ExpertConfig(speed_mph=9.0)), laps=None, max_seconds=25.0, parts=[part], scenario=sc, progress=False)
+    first_in_path = min(e.obstacle for e in part.events if e.obstacle >= 0)
+    assert first_in_path > 0  # the warning came for a later cone ...
+    assert part.due == {0} and set(part.lead_s) == {0} and part.missed == []  # ... and scored the taper, once
+    assert part.lead_s[0] >= 2.1 and part.false_warnings == 0
 
 
 def test_the_time_to_collision_with_a_slower_vehicle_is_its_distance_over_the_closing_speed() -> None:

@@ -210,6 +210,14 @@ class PerceptionCard:
     calibration: dict | None = None  #: how ``threshold`` was chosen (validation tracks and seeds, the table); None: not calibrated
 
 
+def _batch(frames: torch.Tensor, rows: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """``frames[rows]`` as float, in channels-last memory: the layout of :func:`preprocess`'s frames, as the estimator
+    sees them. The convolutions' sums run in another order in another layout, so without this the same frames and seed
+    trained another network when they came C-ordered (:func:`from_recordings`, or a mix concatenated) — measured:
+    validation accuracy 0.869 against 0.853 on one small training."""
+    return frames[rows].float().contiguous(memory_format=torch.channels_last)
+
+
 def train(
     x: np.ndarray,
     y: np.ndarray,
@@ -294,7 +302,7 @@ def train(
         perm = tr[torch.randperm(len(tr), generator=g).numpy()]
         for i in range(0, len(perm), batch):
             idx = perm[i : i + batch]
-            xb = xt[idx].float()
+            xb = _batch(xt, idx)
             if torch.rand(1, generator=g).item() < 0.5:  # brightness jitter
                 xb = (xb * (0.7 + 0.6 * torch.rand(len(idx), 1, 1, 1, generator=g))).clamp(0, 255)
             yb = yt[idx].clone()
@@ -323,7 +331,7 @@ def train(
     bar.close()
     net.eval()
     with torch.no_grad():
-        out = torch.cat([net(xt[val[i : i + 256]].float()) for i in range(0, len(val), 256)])
+        out = torch.cat([net(_batch(xt, val[i : i + 256])) for i in range(0, len(val), 256)])
     yv = yt[val]
     pred, m = out[:, 0] > 0, yv[:, 0] > 0.5
     acc = float((pred == m).float().mean())
@@ -338,7 +346,7 @@ def train(
         lane_figures["val_lane_distance_mae_m"] = float(((out[lv, 3] - yv[lv, 3]).abs() * RANGE_M)[ml].mean()) if ml.any() else 0.0
         rows = torch.from_numpy(val)[lv]
         with torch.no_grad():  # the mirrored frames, against the other lane's label
-            mir = torch.cat([net(xt[rows[i : i + 256]].float().flip(-1)) for i in range(0, len(rows), 256)])
+            mir = torch.cat([net(_batch(xt, rows[i : i + 256]).flip(-1)) for i in range(0, len(rows), 256)])
         lane_figures["val_lane_mirrored_accuracy"] = float(((mir[:, 2] > 0) == (yt[rows, 4] > 0.5)).float().mean())
     return net, {
         **lane_figures,
