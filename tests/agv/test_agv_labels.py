@@ -188,3 +188,29 @@ def test_the_same_frames_train_the_same_network_whatever_their_memory_layout() -
     b, mb = P.train(np.ascontiguousarray(channels_last), y, epochs=1, batch=32, progress=False, max_seconds=None)
     assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
     assert ma["val_accuracy"] == mb["val_accuracy"] and ma["val_distance_mae_m"] == mb["val_distance_mae_m"]
+
+
+def test_frames_gathered_in_chunks_join_in_order_and_are_freed() -> None:
+    pytest.importorskip("torch")
+    from drivelab.agv import perception as P
+
+    rng = np.random.default_rng(3)
+    frames = rng.integers(0, 255, (P.Frames.CHUNK + 5, 3, 80, 160), dtype=np.uint8)
+    collected, recorded = P.Frames(), P.Frames()
+    for i, f in enumerate(frames):  # one chunk and a part of the next
+        collected.append(f, (float(i % 2), i / 1e4) * 3 if i % 3 else (0.0, 1.0))  # 6 columns, or 2 (the lane nan)
+    xr = rng.integers(0, 255, (7, 3, 80, 160), dtype=np.uint8)
+    yr = np.full((7, 6), np.nan, np.float32)
+    yr[:, :2] = 1.0, 0.5
+    recorded.extend(xr, yr)
+    collected.append(frames[0], (1.0, 0.25))  # after the extend: a new chunk begins
+    assert len(collected) == len(frames) + 1 and len(recorded) == 7
+    x, y = P.Frames.join(collected, recorded)
+    assert x.shape == (len(frames) + 8, 3, 80, 160) and y.shape == (len(frames) + 8, 6)
+    assert np.array_equal(x[: len(frames)], frames) and np.array_equal(x[len(frames)], frames[0])
+    assert np.array_equal(x[-7:], xr) and np.array_equal(y[-7:], yr, equal_nan=True)
+    assert y[4].tolist() == pytest.approx([0.0, 4e-4] * 3) and np.isnan(y[3, 2:]).all() and y[3, :2].tolist() == [0.0, 1.0]
+    assert y[len(frames), :2].tolist() == [1.0, 0.25]
+    assert len(collected) == len(recorded) == 0 and not collected._x  # the chunks were let go
+    with pytest.raises(ValueError, match=r"labels \(N, 6\)"):
+        recorded.extend(xr, yr[:, :2])

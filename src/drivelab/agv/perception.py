@@ -74,9 +74,63 @@ def preprocess(frame: np.ndarray) -> np.ndarray:
     return cv2.resize(frame, (INPUT_HW[1], INPUT_HW[0]), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
 
 
+class Frames:
+    """Preprocessed frames and their labels, gathered row by row into chunks of :attr:`CHUNK` frames.
+
+    :meth:`join` copies chunks into the one array training takes, freeing each as it goes: the frames are held about
+    once (plus a chunk) where a list of frames stacked, then concatenated with another source, held them twice — 14.4 GiB
+    resident for 20 training tracks.
+    """
+
+    CHUNK = 1024
+
+    def __init__(self) -> None:
+        self._x: list[np.ndarray] = []
+        self._y: list[np.ndarray] = []
+        self._n: list[int] = []  # rows used of each chunk
+
+    def __len__(self) -> int:
+        return sum(self._n)
+
+    def append(self, frame: np.ndarray, label: Sequence[float]) -> None:
+        """One (3, 80, 160) uint8 frame and its label (2 or 6 columns of :data:`LABEL_COLUMNS`; the rest nan)."""
+        if not self._x or self._n[-1] == len(self._x[-1]):
+            self._n.append(0)
+            self._x.append(np.empty((self.CHUNK, 3, *INPUT_HW), np.uint8))
+            self._y.append(np.full((self.CHUNK, len(LABEL_COLUMNS)), np.nan, np.float32))
+        i = self._n[-1]
+        self._x[-1][i] = frame
+        self._y[-1][i, : len(label)] = label
+        self._n[-1] = i + 1
+
+    def extend(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Whole arrays as they are (no copy until :meth:`join`): (N, 3, 80, 160) uint8, (N, 6) float32 labels."""
+        if len(x) != len(y) or x.shape[1:] != (3, *INPUT_HW) or y.shape[1:] != (len(LABEL_COLUMNS),):
+            want = f"frames (N, 3, {INPUT_HW[0]}, {INPUT_HW[1]}) and labels (N, {len(LABEL_COLUMNS)})"
+            raise ValueError(f"{want} expected, got {x.shape} and {y.shape}")
+        self._x.append(x)
+        self._y.append(y)
+        self._n.append(len(x))
+
+    @staticmethod
+    def join(*parts: Frames) -> tuple[np.ndarray, np.ndarray]:
+        """The parts' rows in order as (N, 3, 80, 160) uint8 and (N, 6) float32 arrays; the parts are left empty."""
+        n = sum(len(p) for p in parts)
+        x = np.empty((n, 3, *INPUT_HW), np.uint8)
+        y = np.empty((n, len(LABEL_COLUMNS)), np.float32)
+        at = 0
+        for p in parts:
+            for k in p._n:
+                x[at : at + k], y[at : at + k] = p._x[0][:k], p._y[0][:k]
+                del p._x[0], p._y[0]  # freed as soon as copied
+                at += k
+            p._n = []
+        return x, y
+
+
 class _Collect(BasePart):
-    def __init__(self, every: int) -> None:
-        self.every, self.x, self.y = every, [], []
+    def __init__(self, every: int, into: Frames) -> None:
+        self.every, self.frames = every, into
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
         return ("center",) if index % self.every == 0 else ()
@@ -85,15 +139,15 @@ class _Collect(BasePart):
         if step.index % self.every:
             return
         sim, gt = step.sim, step.gt
-        self.x.append(preprocess(step.observation.frame("center")))
+        frame = preprocess(step.observation.frame("center"))
         if not sim.scenario.obstacles:
-            self.y.append((0.0, 1.0) * 3)
+            self.frames.append(frame, (0.0, 1.0) * 3)
             return
         track, sc, car = sim.track, sim.scenario, sim.config.vehicle
         path = nearest_in_path(track, sc, gt, car, max_distance_m=RANGE_M)
         lane = nearest_in_lane(track, sc, gt, car, max_distance_m=RANGE_M)
         other = nearest_in_lane(track, sc, gt, car, max_distance_m=RANGE_M, other=True)
-        self.y.append((*_label(path), *_label(lane), *_label(other)))
+        self.frames.append(frame, (*_label(path), *_label(lane), *_label(other)))
 
 
 def _label(o: ObstacleAhead | None) -> tuple[float, float]:
@@ -112,22 +166,23 @@ def collect(
     progress: bool = True,
     avoid: bool = True,
     max_seconds: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Auto-labelled center frames from the avoiding expert's drives: (N, 3, 80, 160) uint8 and (N, 6) float32 labels
-    (:data:`LABEL_COLUMNS`).
+    into: Frames | None = None,
+) -> Frames:
+    """Auto-labelled center frames from the avoiding expert's drives, appended to ``into`` (None: new :class:`Frames`)
+    and returned: (3, 80, 160) uint8 frames with 6-column labels (:data:`LABEL_COLUMNS`); :meth:`Frames.join` makes arrays.
 
     ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them);
     ``max_seconds`` caps each drive (simulated s; None: the route at 4 m/s and 5 s more).
     """
     from drivelab.agv.record import scenario_drives
 
-    part = _Collect(every)
+    part = _Collect(every, Frames() if into is None else into)
     for sim, _name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, sim_config, "collecting", progress):
         cls = AvoidingExpertPilot if avoid else ExpertPilot
         pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
         cap = route / 4.0 + 5.0 if max_seconds is None else min(route / 4.0 + 5.0, max_seconds)
         drive(sim, pilot, laps=None, max_seconds=cap, parts=[part], scenario=sc, progress=False)
-    return np.stack(part.x), np.asarray(part.y, np.float32)
+    return part.frames
 
 
 def from_recordings(

@@ -252,8 +252,6 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_train_perception(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from drivelab.agv import perception as P
     from drivelab.agv.record import check_training_split
     from drivelab.errors import ConfigError
@@ -272,20 +270,21 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{args.out} exists and is not empty; choose another --out")
     cfg = _sim_config(args.no_scenery)
     names = list(NAMED_SCENARIOS)
+    recorded = P.Frames()
     if args.recordings:  # read them first: a bad folder fails before minutes of collecting
         xr, yr, skipped = P.from_recordings(
             args.recordings, args.recording_every, skip_tracks=args.val_tracks, min_offset_m=args.recording_min_offset
         )
         n_in = int(yr[:, 0].sum())
         print(f"{len(xr)} frames from {len(args.recordings)} recordings ({n_in} in path; {skipped} rows on validation tracks left out)")
+        recorded.extend(xr, yr)
+        del xr, yr  # held by `recorded` alone, freed as they are joined
     cap = None if args.drive_seconds is None else _positive(args.drive_seconds, "--drive-seconds")
-    x, y = P.collect(args.tracks, names, args.seeds, cfg, every=args.every, max_seconds=cap)
+    frames = P.collect(args.tracks, names, args.seeds, cfg, every=args.every, max_seconds=cap)
     if args.plain_seeds:
         plain = [n for n in names if n != "shoulder"]
-        x2, y2 = P.collect(args.tracks, plain, args.plain_seeds, cfg, every=args.every, avoid=False, max_seconds=cap)
-        x, y = np.concatenate([x, x2]), np.concatenate([y, y2])
-    if args.recordings:
-        x, y = np.concatenate([x, xr]), np.concatenate([y, yr])
+        P.collect(args.tracks, plain, args.plain_seeds, cfg, every=args.every, avoid=False, max_seconds=cap, into=frames)
+    x, y = P.Frames.join(frames, recorded)
     net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds or None, lane=not args.no_lane)
     card = P.PerceptionCard(
         architecture=P.architecture_of(net),
