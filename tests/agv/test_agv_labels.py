@@ -177,8 +177,9 @@ def test_the_same_frames_train_the_same_network_whatever_their_memory_layout() -
 
     from drivelab.agv import perception as P
 
-    # collect() stacks preprocess()'s channels-last views, from_recordings() fills a C-ordered array, and a mix of the
-    # two concatenates to C order: the convolutions' sums depend on the layout, so the same seed gave other networks
+    # preprocess() gives channels-last views, Frames and from_recordings() C-ordered arrays (a list of views stacked, as
+    # collect() once did, stays channels-last): the convolutions' sums depend on the layout, so the same seed gave
+    # other networks
     rng = np.random.default_rng(2)
     hwc = rng.integers(0, 255, (96, 80, 160, 3), dtype=np.uint8)
     channels_last = hwc.transpose(0, 3, 1, 2)
@@ -214,3 +215,69 @@ def test_frames_gathered_in_chunks_join_in_order_and_are_freed() -> None:
     assert len(collected) == len(recorded) == 0 and not collected._x  # the chunks were let go
     with pytest.raises(ValueError, match=r"labels \(N, 6\)"):
         recorded.extend(xr, yr[:, :2])
+
+
+def test_an_approach_around_a_circle_bends_as_its_lane_and_a_moving_car_has_none() -> None:
+    from drivelab.agv.record import approach_curvature_inv_m
+    from drivelab.sim.scenario import ScenarioConfig
+    from drivelab.sim.track import Track
+
+    track = Track.circle(30.0)
+    box = ScenarioConfig("lane_box", 0).build(track)
+    lane_k = abs(float(track.lane_curvature_inv_m(box.obstacles[0].s_m)))
+    assert 1 / 35 < lane_k < 1 / 25 and approach_curvature_inv_m(track, box) == pytest.approx(lane_k, rel=1e-3)
+    assert approach_curvature_inv_m(track, ScenarioConfig("slow_vehicle", 0).build(track)) == 0.0  # it drives
+    straight = Scenario("box on the straight", (Obstacle("box", 60.0, 0.0),))
+    line = Track.generate(3)
+    assert approach_curvature_inv_m(line, straight) < approach_curvature_inv_m(track, box)
+
+
+def test_bend_drives_are_the_tightest_approaches_of_the_pool_and_bad_requests_are_refused() -> None:
+    from drivelab.agv.record import approach_curvature_inv_m, bend_drives
+    from drivelab.errors import ConfigError
+    from drivelab.sim.scenario import ScenarioConfig
+    from drivelab.sim.track import Track
+
+    pool, seeds, names = range(100, 104), range(6), ["lane_box", "slow_vehicle", "lane_cones"]
+    drives = bend_drives(2, names, pool, seeds, skip={101}, progress=False)
+    assert drives == bend_drives(2, names, pool, seeds, skip={101}, progress=False)  # deterministic
+    tracks = list(dict.fromkeys(d.track for d in drives))
+    assert len(tracks) == 2 and 101 not in tracks and [d.scenario for d in drives] == ["lane_box", "lane_cones"] * 2
+
+    def score(t: int, name: str, s: int) -> float:
+        track = Track.generate(t)
+        return approach_curvature_inv_m(track, ScenarioConfig(name, s).build(track))
+
+    box = {t: max(score(t, "lane_box", s) for s in seeds) for t in (100, 102, 103)}
+    assert sorted(box, key=box.get, reverse=True)[:2] == tracks  # the two tightest, tightest first
+    for d in drives:  # each scenario's seed is its tightest approach
+        assert d.approach_curvature_inv_m == score(d.track, d.scenario, d.seed) == max(score(d.track, d.scenario, s) for s in seeds)
+    with pytest.raises(ConfigError, match="count must be >= 1"):
+        bend_drives(0, names, pool, seeds, progress=False)
+    with pytest.raises(ConfigError, match="the pool has 3"):
+        bend_drives(4, names, pool, seeds, skip={101}, progress=False)
+    with pytest.raises(ConfigError, match="held out"):
+        bend_drives(1, names, [10030], seeds, progress=False)
+
+
+def test_train_perception_drives_the_bend_tracks_and_its_card_lists_them(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    pytest.importorskip("torch")
+    from drivelab.agv import perception as P
+
+    out = tmp_path / "perc"
+    argv = ["agv", "train-perception", "--out", str(out), "--tracks", "0", "--seeds", "0", "--epochs", "1", "--every", "10",
+            "--val-tracks", "1", "--drive-seconds", "3", "--no-scenery", "--no-lane",
+            "--bend-tracks", "1", "--bend-pool", "100-102"]  # fmt: skip
+    assert main(argv) == 0
+    said = capsys.readouterr().out
+    _, card = P.load(out)
+    bends = card.train_bend_drives
+    track = bends[0][0]
+    assert track in (100, 101, 102) and {t for t, _, _ in bends} == {track}
+    in_path = ["lane_box", "lane_cones", "stopped_car", "lane_blocked", "road_blocked"]
+    assert [n for _, n, _ in bends] == [*in_path, "shoulder", "none"]
+    assert f"bend tracks {track}: 5 drives at in-path obstacles per expert and 2 with none in the path" in said
+    # 7 scenarios avoided, 5 bend drives by each expert and 2 by the avoiding one, 3 s each, every 10th frame
+    assert card.samples == (7 + 2 * 5 + 2) * math.ceil(round(3.0 / CFG.dt_s) / 10)
+    assert main([*argv[:3], str(tmp_path / "other"), *argv[4:-4], "--bend-tracks", "-1"]) == 2
+    assert "--bend-tracks must be >= 0" in capsys.readouterr().err

@@ -23,6 +23,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -156,9 +157,14 @@ def _label(o: ObstacleAhead | None) -> tuple[float, float]:
 
 
 def collect(
-    tracks: Sequence[int],
-    scenarios: Sequence[str],
-    seeds: Sequence[int],
+    tracks: Sequence[int], scenarios: Sequence[str], seeds: Sequence[int], sim_config: SimConfig | None = None, **options: Any
+) -> Frames:
+    """:func:`collect_drives` over every drive of tracks × scenarios × seeds (``options``: its keywords)."""
+    return collect_drives([(t, n, s) for t in tracks for n in scenarios for s in seeds], sim_config, **options)
+
+
+def collect_drives(
+    drives: Sequence[tuple[int, str, int]],
     sim_config: SimConfig | None = None,
     every: int = 6,
     noise_std: float = 0.05,
@@ -168,16 +174,17 @@ def collect(
     max_seconds: float | None = None,
     into: Frames | None = None,
 ) -> Frames:
-    """Auto-labelled center frames from the avoiding expert's drives, appended to ``into`` (None: new :class:`Frames`)
-    and returned: (3, 80, 160) uint8 frames with 6-column labels (:data:`LABEL_COLUMNS`); :meth:`Frames.join` makes arrays.
+    """Auto-labelled center frames from the avoiding expert's listed drives (track, scenario name, scenario seed; e.g.
+    :func:`~drivelab.agv.record.bend_drives`), appended to ``into`` (None: new :class:`Frames`) and returned:
+    (3, 80, 160) uint8 frames with 6-column labels (:data:`LABEL_COLUMNS`); :meth:`Frames.join` makes arrays.
 
     ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them);
     ``max_seconds`` caps each drive (simulated s; None: the route at 4 m/s and 5 s more).
     """
-    from drivelab.agv.record import scenario_drives
+    from drivelab.agv.record import listed_drives
 
     part = _Collect(every, Frames() if into is None else into)
-    for sim, _name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, sim_config, "collecting", progress):
+    for sim, _name, seed, sc, route in listed_drives(drives, sim_config, "collecting", progress):
         cls = AvoidingExpertPilot if avoid else ExpertPilot
         pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
         cap = route / 4.0 + 5.0 if max_seconds is None else min(route / 4.0 + 5.0, max_seconds)
@@ -250,6 +257,9 @@ class PerceptionCard:
     train_tracks: tuple[int, ...] = ()
     train_scenarios: tuple[str, ...] = ()
     train_seeds: tuple[int, ...] = ()
+    #: (track, scenario, seed) drives trained on too (``--bend-tracks``): in-path obstacles after tight bends, by both
+    #: experts; the shoulder's and an obstacle-free lap on the same tracks, by the avoiding expert
+    train_bend_drives: tuple[tuple[int, str, int], ...] = ()
     train_recordings: tuple[str, ...] = ()  #: recording folders whose frames were trained on too ...
     recording_min_offset_m: float = 0.0  #: ... their rows with the car at least this far from its lane center
     samples: int = 0
@@ -268,8 +278,9 @@ class PerceptionCard:
 def _batch(frames: torch.Tensor, rows: np.ndarray | torch.Tensor) -> torch.Tensor:
     """``frames[rows]`` as float, in channels-last memory: the layout of :func:`preprocess`'s frames, as the estimator
     sees them. The convolutions' sums run in another order in another layout, so without this the same frames and seed
-    trained another network when they came C-ordered (:func:`from_recordings`, or a mix concatenated) — measured:
-    validation accuracy 0.869 against 0.853 on one small training."""
+    trained another network when they came C-ordered (:class:`Frames`, :func:`from_recordings`; until the frames were
+    gathered in chunks, collected frames were stacked channels-last) — measured: validation accuracy 0.869 against
+    0.853 on one small training."""
     return frames[rows].float().contiguous(memory_format=torch.channels_last)
 
 
@@ -463,6 +474,12 @@ def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
             raise FileFormatError(p / CARD_FILE, f"field {k!r} must be in (0, 1), got {getattr(card, k)!r}")
     for k in ("train_tracks", "train_scenarios", "train_seeds", "train_recordings"):
         card = PerceptionCard(**{**asdict(card), k: tuple(getattr(card, k))})
+    try:
+        bends = tuple((int(t), str(n), int(s)) for t, n, s in card.train_bend_drives)
+    except (TypeError, ValueError):
+        got = card.train_bend_drives
+        raise FileFormatError(p / CARD_FILE, f"train_bend_drives: [track, scenario, seed] triples expected, got {got!r}") from None
+    card = replace(card, train_bend_drives=bends)
     net = ObstacleNet(ARCHITECTURES[card.architecture])
     try:
         net.load_state_dict(load_file(str(p / MODEL_FILE)))

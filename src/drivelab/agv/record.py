@@ -18,8 +18,10 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Collection, Iterator, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from drivelab.data.record import Recorder
 from drivelab.driving.agv import route_time_limit_s
@@ -31,6 +33,7 @@ from drivelab.sim.camera import select_cameras
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, Scenario, ScenarioConfig, scenario_info
 from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.sim.track import Track, TrackConfig
 from drivelab.types import MPH_TO_MPS
 
 HELDOUT_TRACK_START = 10000  #: tracks from here on are held out (as the cloning benchmarks use them)
@@ -58,16 +61,90 @@ def scenario_drives(
 ) -> Iterator[tuple[Simulator, str, int, Scenario, float]]:
     """Every drive of tracks × scenarios × seeds, with a progress bar: (simulator — one per track —, scenario name,
     scenario seed, the scenario on that track, its route length in m)."""
+    return listed_drives([(t, n, s) for t in tracks for n in scenarios for s in seeds], sim_config, desc, progress)
+
+
+def listed_drives(
+    drives: Sequence[tuple[int, str, int]], sim_config: SimConfig | None, desc: str, progress: bool
+) -> Iterator[tuple[Simulator, str, int, Scenario, float]]:
+    """The drives (track, scenario name, scenario seed) in order, as :func:`scenario_drives` gives them (a simulator is
+    built again only where the track changes)."""
     from tqdm import tqdm
 
-    with tqdm(total=len(tracks) * len(scenarios) * len(seeds), unit="drive", desc=desc, disable=not progress) as bar:
-        for t in tracks:
-            sim = Simulator(t, sim_config)
-            for name in scenarios:
-                for seed in seeds:
-                    sc = ScenarioConfig(name, seed).build(sim.track)
-                    yield sim, name, seed, sc, sc.route_m or sim.track.length_m
-                    bar.update(1)
+    sim: Simulator | None = None
+    with tqdm(total=len(drives), unit="drive", desc=desc, disable=not progress) as bar:
+        for t, name, seed in drives:
+            if sim is None or sim.track_seed != t:
+                sim = Simulator(t, sim_config)
+            sc = ScenarioConfig(name, seed).build(sim.track)
+            yield sim, name, seed, sc, sc.route_m or sim.track.length_m
+            bar.update(1)
+
+
+#: the training tracks :func:`bend_drives` chooses from (none of the recipe's, which are 0-22)
+BEND_POOL_TRACKS = range(100, 400)
+#: the scenario seeds it chooses from, per track and scenario
+BEND_POOL_SEEDS = range(200)
+
+
+def approach_curvature_inv_m(track: Track, scenario: Scenario, span_m: float = 15.0) -> float:
+    """How tightly the road bends on the way to the scenario's standing obstacles: the largest, over them, of the mean
+    absolute lane curvature (1/m) over the ``span_m`` of road before each; 0 where none stands."""
+    best = 0.0
+    for o in scenario.obstacles:
+        if o.speed_mps == 0.0:
+            s = np.linspace(o.s_m - span_m, o.s_m, 16) % track.length_m
+            best = max(best, float(np.abs(track.lane_curvature_inv_m(s)).mean()))
+    return best
+
+
+@dataclass(frozen=True)
+class BendDrive:
+    """One drive of :func:`bend_drives`."""
+
+    track: int
+    scenario: str
+    seed: int
+    approach_curvature_inv_m: float  #: of :func:`approach_curvature_inv_m`
+
+
+def bend_drives(
+    count: int,
+    scenarios: Sequence[str],
+    pool: Sequence[int] = BEND_POOL_TRACKS,
+    seeds: Sequence[int] = BEND_POOL_SEEDS,
+    skip: Collection[int] = (),
+    track_config: TrackConfig | None = None,
+    progress: bool = True,
+) -> list[BendDrive]:
+    """Drives whose obstacles stand just after the tightest bends of their tracks, which obstacles drawn anywhere on the
+    route seldom do (on the recipe's tracks 0-9 no approach bent more than 0.028 1/m; the camera warning's late leads on
+    the held-out tracks were on the approaches that bent most, 0.037-0.046). The ``count`` tracks of ``pool`` (less
+    ``skip``) where a box stands after the tightest bend, over 40 seeds of ``lane_box``; on each, per scenario with
+    standing obstacles, the seed of ``seeds`` whose approach bends most (ties: the lowest seed). In that order."""
+    from tqdm import tqdm
+
+    check_training_split(pool, seeds, "bend drives")
+    if count < 1:
+        raise ConfigError(f"bend drives: count must be >= 1, got {count}")
+    candidates = [t for t in pool if t not in skip]
+    if len(candidates) < count:
+        raise ConfigError(f"bend drives: {count} tracks asked, the pool has {len(candidates)} (less the tracks skipped)")
+
+    def tightest(track: Track, name: str, among: Sequence[int]) -> tuple[float, int]:
+        return max((approach_curvature_inv_m(track, ScenarioConfig(name, s).build(track)), -s) for s in among)
+
+    scored = []
+    for t in tqdm(candidates, unit="track", desc="choosing bend tracks", disable=not progress):
+        scored.append((tightest(Track.generate(t, track_config), "lane_box", seeds[:40])[0], -t))
+    out = []
+    for _, t in sorted(scored, reverse=True)[:count]:
+        track = Track.generate(-t, track_config)
+        for name in scenarios:
+            a, s = tightest(track, name, seeds)
+            if a > 0.0:
+                out.append(BendDrive(-t, name, -s, a))
+    return out
 
 
 def record_scenarios(

@@ -94,6 +94,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="keep only --recordings rows with the car at least M m from its lane center (e.g. 1: the poses after a swerve; "
         "the pilot's own approaches in the lane taught the network to see shoulder obstacles in its path); default 0: all",
     )
+    tp.add_argument(
+        "--bend-tracks",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also drive N more training tracks (from --bend-pool) where obstacles can stand just after the tightest bends: "
+        "both experts at each in-path scenario's seed with the tightest approach (the warning's late leads were there), the "
+        "avoiding expert at the shoulder's and on an obstacle-free lap (the same bends with nothing in the path)",
+    )
+    tp.add_argument(
+        "--bend-pool", type=track_range, default=track_range("100-399"), metavar="A-B", help="the tracks --bend-tracks chooses from"
+    )
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--no-scenery", action="store_true")
     tp.add_argument(
@@ -270,6 +282,25 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{args.out} exists and is not empty; choose another --out")
     cfg = _sim_config(args.no_scenery)
     names = list(NAMED_SCENARIOS)
+    plain = [n for n in names if n != "shoulder"]  # the plain expert's: the in-path scenarios
+    if args.bend_tracks < 0:
+        raise ValueError(f"--bend-tracks must be >= 0, got {args.bend_tracks}")
+    bends: list[tuple[int, str, int]] = []  # in-path obstacles after tight bends, driven by both experts
+    clear_bends: list[tuple[int, str, int]] = []  # the same bends with nothing in the path: the avoiding expert
+    if args.bend_tracks:  # chosen before minutes of collecting, as the recordings are read
+        from drivelab.agv.record import bend_drives
+
+        skip = set(args.tracks) | set(args.val_tracks)
+        chosen = bend_drives(args.bend_tracks, names, args.bend_pool, skip=skip, track_config=cfg.track)
+        tracks = list(dict.fromkeys(b.track for b in chosen))
+        bends = [(b.track, b.scenario, b.seed) for b in chosen if b.scenario in plain]
+        # without these the network learnt that a tight bend has an obstacle after it (false warnings in bends)
+        clear_bends = [(b.track, b.scenario, b.seed) for b in chosen if b.scenario not in plain] + [(t, "none", 0) for t in tracks]
+        lo = min(b.approach_curvature_inv_m for b in chosen)
+        print(
+            f"bend tracks {', '.join(map(str, tracks))}: {len(bends)} drives at in-path obstacles per expert and "
+            f"{len(clear_bends)} with none in the path, approaches bending {lo:.3f} 1/m and more"
+        )
     recorded = P.Frames()
     if args.recordings:  # read them first: a bad folder fails before minutes of collecting
         xr, yr, skipped = P.from_recordings(
@@ -282,8 +313,11 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
     cap = None if args.drive_seconds is None else _positive(args.drive_seconds, "--drive-seconds")
     frames = P.collect(args.tracks, names, args.seeds, cfg, every=args.every, max_seconds=cap)
     if args.plain_seeds:
-        plain = [n for n in names if n != "shoulder"]
         P.collect(args.tracks, plain, args.plain_seeds, cfg, every=args.every, avoid=False, max_seconds=cap, into=frames)
+    for avoid in (True, False) if bends else ():
+        P.collect_drives(bends, cfg, every=args.every, avoid=avoid, max_seconds=cap, into=frames)
+    if clear_bends:
+        P.collect_drives(clear_bends, cfg, every=args.every, max_seconds=cap, into=frames)
     x, y = P.Frames.join(frames, recorded)
     net, m = P.train(x, y, epochs=args.epochs, seed=args.seed, max_seconds=args.max_seconds or None, lane=not args.no_lane)
     card = P.PerceptionCard(
@@ -291,6 +325,7 @@ def cmd_train_perception(args: argparse.Namespace) -> int:
         train_tracks=tuple(args.tracks),
         train_scenarios=tuple(names),
         train_seeds=tuple(seeds),
+        train_bend_drives=tuple(bends + clear_bends),
         train_recordings=tuple(str(r) for r in args.recordings),
         recording_min_offset_m=args.recording_min_offset,
         samples=len(x),
