@@ -224,6 +224,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "pilots, 3 for their lane networks)",
     )
     b.add_argument("--drive-seconds", type=float, default=None, metavar="S", help="each recorded or collected drive at most S simulated s")
+    b.add_argument(
+        "--bend-tracks",
+        type=int,
+        default=d.perception_bend_tracks,
+        metavar="N",
+        help="the lane perception's --bend-tracks (default 0; 10 met the camera warning's target, the pilot is not yet measured with it)",
+    )
     b.set_defaults(handler=cmd_build_pilot)
 
 
@@ -523,7 +530,11 @@ def cmd_build_pilot(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     cfg = BuildConfig(
-        tracks=args.tracks, perception_tracks=args.perception_tracks, val_tracks=args.val_tracks, drive_seconds=args.drive_seconds
+        tracks=args.tracks,
+        perception_tracks=args.perception_tracks,
+        val_tracks=args.val_tracks,
+        drive_seconds=args.drive_seconds,
+        perception_bend_tracks=args.bend_tracks,
     )
     if args.epochs is not None:
         n = args.epochs

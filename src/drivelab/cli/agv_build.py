@@ -28,6 +28,8 @@ PILOT_NAME = "pilot_d2"  #: the finished pilot's folder, under OUT
 #: settings whose old values (until 2026-12-22) do not keep a build from going on: a step already done keeps what it
 #: trained, one still to do trains every epoch. setting -> (its step, the old value)
 LIMITS_DROPPED = {"perception_max_seconds": ("perc", 1500.0), "pass_perception_max_seconds": ("perc3", 1800.0)}
+#: settings added since builds began: a card without one was built as its value here says
+SETTINGS_ADDED = {"perception_bend_tracks": 0}
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,9 @@ class BuildConfig:
     perception_plain_seeds: str = "3-4"  #: ... and by the plain expert, straight at the obstacles
     val_tracks: str = "10-12"  #: the perceptions' threshold is chosen on these (training tracks, not trained on)
     perception_epochs: int = 6
+    #: the lane perception's ``--bend-tracks`` (0: none, the recipe measured so far); 10 met the camera warning's target
+    #: (docs/agv.md), the pilot is not yet measured on such a perception
+    perception_bend_tracks: int = 0
     #: the perceptions' training time limits (s; None: none, every epoch is trained). 1 500 and 1 800 until 2026-12-22:
     #: limits made the recipe depend on the machine's speed (on a slow day the lane perception stopped at its limit
     #: mid-schedule, under-trained)
@@ -58,6 +63,8 @@ class BuildConfig:
                 track_range(getattr(self, f))
             except Exception as e:  # argparse's error says what was expected
                 raise ValueError(f"BuildConfig.{f}: {e}") from None
+        if self.perception_bend_tracks < 0:
+            raise ValueError(f"BuildConfig.perception_bend_tracks must be >= 0, got {self.perception_bend_tracks}")
         if min(self.perception_epochs, self.lane_epochs, *self.pilot_epochs) < 1 or len(self.pilot_epochs) != 3:
             raise ValueError(
                 f"BuildConfig: epochs must be >= 1 (perception {self.perception_epochs}, pilots {self.pilot_epochs}, "
@@ -120,6 +127,8 @@ def steps(cfg: BuildConfig, jobs: int = 2) -> list[Step]:
             argv += ("--recordings", *recordings, "--recording-every", "1", "--recording-min-offset", "1")
         else:  # the lane perception: the path only, as measured
             argv += ("--no-lane",)
+            if cfg.perception_bend_tracks:
+                argv += ("--bend-tracks", str(cfg.perception_bend_tracks))
         return Step(name, what, (argv,), (name,))
 
     def pilot(name: str, data: tuple[str, ...], epochs: int, what: str) -> Step:
@@ -156,7 +165,9 @@ def _read_card(out: Path, settings: dict) -> dict:
         raise FileFormatError(path, f"not JSON ({e})") from None
     if not isinstance(card, dict) or card.get("format") != BUILD_FORMAT or not isinstance(card.get("steps"), dict):
         raise FileFormatError(path, f"expected a {BUILD_FORMAT!r} card with 'config' and 'steps'")
-    was = card.get("config", {})
+    was = card.setdefault("config", {})
+    for key, value in SETTINGS_ADDED.items():
+        was.setdefault(key, value)
     for key, (step, old) in LIMITS_DROPPED.items():  # a build begun with the old time limits goes on without them
         if was.get(key) == old and settings.get(key) is None:
             if step not in card["steps"]:  # the step is still to run, and runs without the limit
