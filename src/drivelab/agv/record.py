@@ -121,7 +121,7 @@ def bend_drives(
     route seldom do (on the recipe's tracks 0-9 no approach bent more than 0.028 1/m; the camera warning's late leads on
     the held-out tracks were on the approaches that bent most, 0.037-0.046). The ``count`` tracks of ``pool`` (less
     ``skip``) where a box stands after the tightest bend, over 40 seeds of ``lane_box``; on each, per scenario with
-    standing obstacles, the seed of ``seeds`` whose approach bends most (ties: the lowest seed). In that order."""
+    standing obstacles, the seed of ``seeds`` whose approach bends most (ties: the first). In that order."""
     from tqdm import tqdm
 
     check_training_split(pool, seeds, "bend drives")
@@ -131,19 +131,23 @@ def bend_drives(
     if len(candidates) < count:
         raise ConfigError(f"bend drives: {count} tracks asked, the pool has {len(candidates)} (less the tracks skipped)")
 
-    def tightest(track: Track, name: str, among: Sequence[int]) -> tuple[float, int]:
-        return max((approach_curvature_inv_m(track, ScenarioConfig(name, s).build(track)), -s) for s in among)
+    def approach(track: Track, name: str, seed: int) -> float:
+        return approach_curvature_inv_m(track, ScenarioConfig(name, seed).build(track))
 
-    scored = []
-    for t in tqdm(candidates, unit="track", desc="choosing bend tracks", disable=not progress):
-        scored.append((tightest(Track.generate(t, track_config), "lane_box", seeds[:40])[0], -t))
+    def box_bend(t: int) -> float:
+        track = Track.generate(t, track_config)
+        return max(approach(track, "lane_box", s) for s in seeds[:40])
+
+    bar = tqdm(candidates, unit="track", desc="choosing bend tracks", disable=not progress)
+    score = {t: box_bend(t) for t in bar}
     out = []
-    for _, t in sorted(scored, reverse=True)[:count]:
-        track = Track.generate(-t, track_config)
+    for t in sorted(candidates, key=score.__getitem__, reverse=True)[:count]:  # stable: ties in the pool's order
+        track = Track.generate(t, track_config)
         for name in scenarios:
-            a, s = tightest(track, name, seeds)
-            if a > 0.0:
-                out.append(BendDrive(-t, name, -s, a))
+            best = {s: approach(track, name, s) for s in seeds}
+            s = max(best, key=best.__getitem__)  # ties: the first of the seeds
+            if best[s] > 0.0:
+                out.append(BendDrive(t, name, s, best[s]))
     return out
 
 
