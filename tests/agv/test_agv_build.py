@@ -53,6 +53,8 @@ def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_in
     assert "[9/9] passing" in capfd.readouterr().out and not out.exists()  # a dry run writes nothing
 
     pilot = build(out, TINY, jobs=2)
+    said = capfd.readouterr().out
+    assert f"(part 2 of 2: its output in {out / 'logs' / 'rec.1.log'})" in said  # the path as it is, not doubled
     card = json.loads((out / BUILD_CARD).read_text())
     assert list(card["steps"]) == [s.name for s in steps(TINY, 2)]
     assert all((out / p / "driving_log.csv").exists() for p in ("rec/0", "rec/1", "dag1/1", "dag2/0"))

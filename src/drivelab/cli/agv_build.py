@@ -233,7 +233,7 @@ def _run_parts(out: Path, step: Step) -> None:
                 logs.mkdir(exist_ok=True)
                 f = open(logs / f"{step.name}.{k}.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
                 files.append(f)
-                print(f"    (part {k + 1} of {len(step.parts)}: its output in {logs / f.name})", flush=True)
+                print(f"    (part {k + 1} of {len(step.parts)}: its output in {f.name})", flush=True)
                 procs.append(subprocess.Popen(cmd, cwd=out, stdout=f, stderr=subprocess.STDOUT))
         codes = [p.wait() for p in procs]
     finally:
