@@ -425,8 +425,9 @@ slower car); the <b>cloned PilotNet</b> above never saw an obstacle in its train
 <b>expert</b> follows the lane whatever stands on it. The two-stage warning (time to collision below 2.4 s or the warning field,
 then the protective field: the stopping distance plus a margin) runs on the simulator's ground truth here; the camera warning
 and the camera-only avoiding pilot are <code>drivelab agv</code>'s (docs/agv.md). The driving score is CARLA's: route completion
-× 0.65 per box or cone hit × 0.60 per car hit; a negative clearance is an overlap; "back in lane" is the time until the car was
-within 0.3 m of its lane center after a pass ("hit": the run collided instead).</p>
+× 0.65 per box or cone hit × 0.60 per car hit; the clearance is the gap between the car's body and the obstacle's beside
+it (0: they touch); "back in lane" is the time until the car was within 0.3 m of its lane center after a pass ("hit": the
+run collided instead).</p>
 <table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(body)}</table>
 <h3>A warned and avoided obstacle</h3>
 <video src="{agv["video"]}" controls muted loop width="960"></video>

@@ -20,6 +20,7 @@ TINY = BuildConfig(
     pilot_epochs=(1, 1, 1),
     lane_epochs=1,
     drive_seconds=3.0,
+    perception_bend_tracks=0,  # the bend drives are minutes of driving; train-perception's own test drives them
 )
 
 
@@ -120,15 +121,16 @@ def test_a_build_begun_with_the_old_time_limits_goes_on_and_its_remaining_percep
 def test_the_lane_perception_takes_bend_tracks_and_a_build_begun_before_the_setting_goes_on(tmp_path) -> None:  # noqa: ANN001
     from drivelab.cli.agv_build import _read_card, _settings
 
-    plan = steps(BuildConfig(perception_bend_tracks=10), jobs=2)
+    plan = steps(BuildConfig(), jobs=2)  # the recipe as measured: the lane perception with the bend drives
     perc, perc3 = plan[1].parts[0], plan[7].parts[0]
     assert perc[perc.index("--bend-tracks") + 1] == "10" and "--bend-tracks" not in perc3
-    assert "--bend-tracks" not in steps(BuildConfig(), jobs=2)[1].parts[0]  # the recipe as measured
+    assert "--bend-tracks" not in steps(BuildConfig(perception_bend_tracks=0), jobs=2)[1].parts[0]  # the recipe until 2026-12-22
     with pytest.raises(ValueError, match="perception_bend_tracks must be >= 0"):
         BuildConfig(perception_bend_tracks=-1)
-    then = {k: v for k, v in _settings(BuildConfig(), 2).items() if k != "perception_bend_tracks"}  # a card from before
+    old = BuildConfig(perception_bend_tracks=0)
+    then = {k: v for k, v in _settings(old, 2).items() if k != "perception_bend_tracks"}  # a card from before the setting
     done = {s: {"seconds": 1.0, "commands": []} for s in ("rec", "perc")}
     (tmp_path / BUILD_CARD).write_text(json.dumps({"format": "drivelab-agv-build", "format_version": 1, "config": then, "steps": done}))
-    assert _read_card(tmp_path, _settings(BuildConfig(), 2))["config"]["perception_bend_tracks"] == 0
-    with pytest.raises(FileFormatError, match="perception_bend_tracks: 0 then, 10 now"):
-        _read_card(tmp_path, _settings(BuildConfig(perception_bend_tracks=10), 2))
+    assert _read_card(tmp_path, _settings(old, 2))["config"]["perception_bend_tracks"] == 0  # it was built without them
+    with pytest.raises(FileFormatError, match="perception_bend_tracks: 0 then, 10 now"):  # its perc has none: say so
+        _read_card(tmp_path, _settings(BuildConfig(), 2))

@@ -229,7 +229,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=d.perception_bend_tracks,
         metavar="N",
-        help="the lane perception's --bend-tracks (default 0; 10 met the camera warning's target, the pilot is not yet measured with it)",
+        help="the lane perception's --bend-tracks: obstacles after tight bends too (default %(default)s, as measured; "
+        "0: the recipe before 2026-12-22)",
     )
     b.set_defaults(handler=cmd_build_pilot)
 

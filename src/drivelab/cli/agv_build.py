@@ -42,9 +42,9 @@ class BuildConfig:
     perception_plain_seeds: str = "3-4"  #: ... and by the plain expert, straight at the obstacles
     val_tracks: str = "10-12"  #: the perceptions' threshold is chosen on these (training tracks, not trained on)
     perception_epochs: int = 6
-    #: the lane perception's ``--bend-tracks`` (0: none, the recipe measured so far); 10 met the camera warning's target
-    #: (docs/agv.md), the pilot is not yet measured on such a perception
-    perception_bend_tracks: int = 0
+    #: the lane perception's ``--bend-tracks``: obstacles after tight bends too. 10 met the camera warning's target and
+    #: gave the pilot with 0 collisions on both held-out seeds (docs/agv.md, 2026-12-22); 0 until then
+    perception_bend_tracks: int = 10
     #: the perceptions' training time limits (s; None: none, every epoch is trained). 1 500 and 1 800 until 2026-12-22:
     #: limits made the recipe depend on the machine's speed (on a slow day the lane perception stopped at its limit
     #: mid-schedule, under-trained)

@@ -41,7 +41,7 @@ from drivelab.driving.evaluate import Evaluation, unique_names
 from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import BasePart, DriveResult, Step, drive
 from drivelab.driving.pilots import PilotSpec
-from drivelab.sim.avoidance import ObstacleAhead, footprint_half, nearest_in_path, obstacle_groups, obstacles_ahead
+from drivelab.sim.avoidance import ObstacleAhead, body_gap_m, footprint_half, nearest_in_path, obstacle_groups, obstacles_ahead
 from drivelab.sim.scenario import SCENARIO_INFO, ScenarioConfig, check_scenario_seeds, scenario_info
 from drivelab.sim.simulator import GroundTruth, SimConfig, Simulator
 from drivelab.sim.vehicle import VehicleConfig
@@ -303,14 +303,13 @@ class ScenarioMetricsPart(BasePart):
             return
         ahead = obstacles_ahead(sim.track, sc, gt, sim.config.vehicle)
         car = sim.config.vehicle
-        c, sn = abs(math.cos(gt.heading_error_rad)), abs(math.sin(gt.heading_error_rad))
-        car_half_w = sn * car.length_m / 2 + c * car.width_m / 2
         for o in ahead:
-            hs, hw = self._half[o.index]
+            hs = self._half[o.index][0]
             center_ahead = o.distance_m + hs + car.length_m / 2  # center to center along the road
-            if abs(center_ahead) < hs + car.length_m / 2:  # beside it: the lateral gap is the clearance
-                gap = abs(o.lateral_m - gt.lateral_offset_m) - hw - car_half_w
-                self.min_clearance_m = min(self.min_clearance_m, gap)
+            if abs(center_ahead) < hs + car.length_m / 2:  # beside it: the gap between the two bodies is the clearance
+                # (not the lateral gap less the car's yawed half width: a car turning back to its lane past a cone
+                # would read a metre into it while it cleared it)
+                self.min_clearance_m = min(self.min_clearance_m, body_gap_m(sim.track, sc.obstacles[o.index], gt, car))
             if o.in_lane and o.speed_mps == 0.0 and o.index not in self._passed and center_ahead < -(hs + car.length_m / 2):
                 self._passed.add(o.index)  # the car's rear has passed it
                 prev = self._open[0] if self._open else ()
@@ -373,7 +372,7 @@ class ScenarioRun:
     collisions: dict[str, int]  #: obstacles hit, by kind (each obstacle once)
     correct_stops: int
     unnecessary_stops: int
-    min_clearance_m: float
+    min_clearance_m: float  #: the smallest gap (m) between the car's body and an obstacle beside it (0: touching; inf: none)
     returns: list[ReturnToLane]
     lead_times_s: list[float]  #: one per warned hazard (an obstacle group of ``obstacle_groups``), by its lowest index
     missed: int  #: hazards (obstacle groups) approached and never warned of

@@ -25,7 +25,7 @@ from drivelab import _validate as v
 from drivelab.sim.expert import ExpertConfig, ExpertDriver
 from drivelab.sim.objects import object_kind
 from drivelab.sim.scenario import Obstacle, Scenario
-from drivelab.sim.simulator import GroundTruth
+from drivelab.sim.simulator import GroundTruth, rects_gap_m
 from drivelab.sim.track import Track
 from drivelab.sim.vehicle import VehicleConfig
 from drivelab.types import MPH_TO_MPS, Controls
@@ -67,6 +67,19 @@ def footprint_half(ob: Obstacle) -> tuple[float, float]:
         hl, hw = ob.size[0] / 2, ob.size[1] / 2
     c, s = abs(math.cos(ob.yaw_rad)), abs(math.sin(ob.yaw_rad))
     return c * hl + s * hw, s * hl + c * hw
+
+
+def body_gap_m(track: Track, ob: Obstacle, gt: GroundTruth, vehicle: VehicleConfig | None = None) -> float:
+    """The shortest distance (m) between the car's body at ``gt`` and the collision footprint of ``ob`` (where it is at
+    ``gt.time_s``), 0 where they touch: the clearance as a tape would measure it, the car's yaw included."""
+    car = vehicle or VehicleConfig()
+    o = ob.at_time(gt.time_s)
+    k = object_kind(o.kind)
+    hl, hw = (k.collision_half_m, k.collision_half_m) if k.collision_half_m is not None else (o.size[0] / 2, o.size[1] / 2)
+    s = o.s_m % track.length_m
+    xy = track.point_at(s, o.lateral_m)[0]
+    yaw = float(track.heading_at(s)) + o.yaw_rad
+    return rects_gap_m((gt.x_m, gt.y_m), gt.yaw_rad, car.length_m / 2, car.width_m / 2, xy, yaw, hl, hw)
 
 
 @dataclass(frozen=True)

@@ -281,6 +281,34 @@ class Simulator:
         return self._topdown[key].render(st.x_m, st.y_m, st.yaw_rad, (cfg.length_m, cfg.width_m), trail_xy, dynamic=self.obstacles)
 
 
+def _corners(c: tuple[float, float] | np.ndarray, yaw: float, hl: float, hw: float) -> np.ndarray:
+    """(4, 2) corners of a rectangle, in order around it."""
+    ax, ay = math.cos(yaw), math.sin(yaw)
+    local = np.array([(hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)])
+    return np.column_stack((c[0] + local[:, 0] * ax - local[:, 1] * ay, c[1] + local[:, 0] * ay + local[:, 1] * ax))
+
+
+def _points_to_edges_m(points: np.ndarray, poly: np.ndarray) -> float:
+    """The shortest distance from any of ``points`` (N, 2) to any edge of the closed polygon ``poly`` (M, 2)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a  # (M, 2)
+    ap = points[:, None, :] - a[None, :, :]  # (N, M, 2)
+    t = np.clip((ap * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)
+    return float(np.hypot(*(ap - t[..., None] * ab).transpose(2, 0, 1)).min())
+
+
+def rects_gap_m(c1: tuple[float, float], yaw1: float, hl1: float, hw1: float, c2: np.ndarray, yaw2: float, hl2: float, hw2: float) -> float:
+    """The shortest distance between two rectangles (center, yaw, half length, half width), 0 where they overlap.
+
+    For two convex polygons apart, the nearest points include a corner of one of them, so the corners of each against
+    the edges of the other give it exactly.
+    """
+    if _rects_overlap(c1, yaw1, hl1, hw1, c2, yaw2, hl2, hw2):
+        return 0.0
+    p1, p2 = _corners(c1, yaw1, hl1, hw1), _corners(c2, yaw2, hl2, hw2)
+    return min(_points_to_edges_m(p1, p2), _points_to_edges_m(p2, p1))
+
+
 def _rects_overlap(
     c1: tuple[float, float], yaw1: float, hl1: float, hw1: float, c2: np.ndarray, yaw2: float, hl2: float, hw2: float
 ) -> bool:
