@@ -9,7 +9,7 @@ import pytest
 
 from drivelab.driving.agv import ScenarioMetricsPart
 from drivelab.driving.loop import Step
-from drivelab.sim.avoidance import body_gap_m
+from drivelab.sim.avoidance import body_gap_m, footprint_half
 from drivelab.sim.scenario import Obstacle, Scenario
 from drivelab.sim.simulator import SimConfig, Simulator, rects_gap_m
 from drivelab.sim.world import WorldConfig
@@ -51,7 +51,8 @@ def test_the_metric_takes_the_body_gap_of_a_car_turned_back_past_a_cone(sim: Sim
     heading = math.radians(26)  # as the camera pilot came back past a taper of cones (held-out 10034)
     gt = sim.reset(s_m=60.0, lateral_offset_m=1.9, heading_offset_rad=-heading)
     car = sim.config.vehicle
-    lateral_estimate = 1.9 - 0.15 - (math.sin(heading) * car.length_m / 2 + math.cos(heading) * car.width_m / 2)
+    cone_half_w = footprint_half(cone)[1]
+    lateral_estimate = 1.9 - cone_half_w - (math.sin(heading) * car.length_m / 2 + math.cos(heading) * car.width_m / 2)
     assert not gt.collision and lateral_estimate < 0.0  # what the metric read before: into the cone, with no collision
     metrics = ScenarioMetricsPart()
     metrics.start(sim)
