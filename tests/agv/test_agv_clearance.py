@@ -45,6 +45,15 @@ def test_the_body_gap_reaches_zero_where_the_simulator_counts_a_collision(sim: S
         assert gaps[0] > 1.0 and gaps[-1] == 0.0 and all(b <= a + 1e-9 for a, b in zip(gaps, gaps[1:], strict=False))
 
 
+def test_a_scenario_given_its_obstacles_for_a_name_is_refused() -> None:
+    cone = Obstacle("cone", 60.0, -1.85)
+    with pytest.raises(TypeError, match="Scenario.name must be a str, got tuple"):
+        Scenario((cone,))  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="Scenario.obstacles must be a tuple of Obstacle"):
+        Scenario("cones", ("cone",))  # type: ignore[arg-type]
+    assert Scenario("one cone", [cone]).obstacles == (cone,)  # a list is taken as the tuple it means
+
+
 def test_the_metric_takes_the_body_gap_of_a_car_turned_back_past_a_cone(sim: Simulator) -> None:
     cone = Obstacle("cone", 60.0, sim.track.lane_offset_m)
     sim.set_scenario(Scenario("one cone", (cone,)))

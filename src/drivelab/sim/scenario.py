@@ -67,6 +67,16 @@ class Scenario:
     seed: int | None = None
     route_m: float | None = None  #: the route to drive from s = 0 (route completion is measured on it); None: a lap
 
+    def __post_init__(self) -> None:
+        # Scenario((box,)) would otherwise take the obstacles for its name and place nothing, silently
+        if not isinstance(self.name, str):
+            raise TypeError(
+                f"Scenario.name must be a str, got {type(self.name).__name__} (obstacles go second: Scenario(name, (obstacle, ...)))"
+            )
+        if not isinstance(self.obstacles, (tuple, list)) or not all(isinstance(o, Obstacle) for o in self.obstacles):
+            raise TypeError(f"Scenario.obstacles must be a tuple of Obstacle, got {self.obstacles!r:.80}")
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+
     def __len__(self) -> int:
         return len(self.obstacles)
 
