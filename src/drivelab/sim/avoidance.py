@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 from drivelab import _validate as v
 from drivelab.sim.expert import ExpertConfig, ExpertDriver
 from drivelab.sim.objects import object_kind
-from drivelab.sim.scenario import Obstacle, Scenario
+from drivelab.sim.scenario import Obstacle, Scenario, obstacle_pose
 from drivelab.sim.simulator import GroundTruth, rects_gap_m
 from drivelab.sim.track import Track
 from drivelab.sim.vehicle import VehicleConfig
@@ -57,14 +57,15 @@ class AvoidanceConfig:
             raise ValueError(f"{o}.ramp_max_m must be >= ramp_min_m ({self.ramp_min_m}), got {self.ramp_max_m}")
 
 
+def _body_half(ob: Obstacle) -> tuple[float, float]:
+    """Half length and half width of an obstacle's collision footprint in its own frame (as the simulator's test has it)."""
+    h = object_kind(ob.kind).collision_half_m
+    return (h, h) if h is not None else (ob.size[0] / 2, ob.size[1] / 2)
+
+
 def footprint_half(ob: Obstacle) -> tuple[float, float]:
     """Half extents of an obstacle's collision footprint along the road and across it (yaw included)."""
-    k = object_kind(ob.kind)
-    if k.collision_half_m is not None:
-        h = k.collision_half_m
-        hl = hw = h
-    else:
-        hl, hw = ob.size[0] / 2, ob.size[1] / 2
+    hl, hw = _body_half(ob)
     c, s = abs(math.cos(ob.yaw_rad)), abs(math.sin(ob.yaw_rad))
     return c * hl + s * hw, s * hl + c * hw
 
@@ -74,12 +75,8 @@ def body_gap_m(track: Track, ob: Obstacle, gt: GroundTruth, vehicle: VehicleConf
     ``gt.time_s``), 0 where they touch: the clearance as a tape would measure it, the car's yaw included."""
     car = vehicle or VehicleConfig()
     o = ob.at_time(gt.time_s)
-    k = object_kind(o.kind)
-    hl, hw = (k.collision_half_m, k.collision_half_m) if k.collision_half_m is not None else (o.size[0] / 2, o.size[1] / 2)
-    s = o.s_m % track.length_m
-    xy = track.point_at(s, o.lateral_m)[0]
-    yaw = float(track.heading_at(s)) + o.yaw_rad
-    return rects_gap_m((gt.x_m, gt.y_m), gt.yaw_rad, car.length_m / 2, car.width_m / 2, xy, yaw, hl, hw)
+    xy, yaw = obstacle_pose(track, o)
+    return rects_gap_m((gt.x_m, gt.y_m), gt.yaw_rad, car.length_m / 2, car.width_m / 2, xy, yaw, *_body_half(o))
 
 
 @dataclass(frozen=True)

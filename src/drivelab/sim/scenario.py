@@ -351,11 +351,17 @@ def slow_vehicle(track: Track, seed: int, config: ScenarioConfig) -> Scenario:
 NAMED_SCENARIOS: tuple[str, ...] = ("lane_box", "lane_cones", "stopped_car", "lane_blocked", "road_blocked", "shoulder", "slow_vehicle")
 
 
+def obstacle_pose(track: Track, ob: Obstacle) -> tuple[np.ndarray, float]:
+    """Where an obstacle (as placed: see :meth:`Obstacle.at_time`) stands in the world: its center (x, y) in m and its yaw."""
+    s = ob.s_m % track.length_m
+    return track.point_at(s, ob.lateral_m)[0], float(track.heading_at(s)) + ob.yaw_rad
+
+
 def scenario_objects(track: Track, scenario: Scenario, time_s: float = 0.0) -> WorldObjects:
     """The scenario's obstacles as world objects (positions at ``time_s`` for moving ones)."""
     records = []
     for ob in scenario.obstacles:
         o = ob.at_time(time_s)
-        xy = track.point_at(o.s_m % track.length_m, o.lateral_m)[0]
-        records.append((o.kind, xy, float(track.heading_at(o.s_m % track.length_m)) + o.yaw_rad, o.size, o.rgb, True))
+        xy, yaw = obstacle_pose(track, o)
+        records.append((o.kind, xy, yaw, o.size, o.rgb, True))
     return WorldObjects.from_records(records)
