@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from dataclasses import replace
@@ -889,6 +890,27 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     assert built.perception.threshold == 0.8 and built.pass_perception.threshold == 0.7  # type: ignore[attr-defined]
     assert not list(out.glob(".pass_perception*"))
 
+    # ... and drivelab agv trace writes what it read and decided, step by step, beside the ground truth
+    from drivelab.agv.trace import TRACE_COLUMNS
+    from drivelab.sim.scenario import build_scenario
+
+    def traced(*window: str) -> list[dict[str, str]]:
+        assert main(["agv", "trace", str(out), "--track", "2", "--scenario", "lane_box", "--no-scenery", "--out",
+                     str(tmp_path / "trace.csv"), *window]) == 0  # fmt: skip
+        with open(tmp_path / "trace.csv", newline="") as f:
+            return list(csv.DictReader(f))
+
+    rows = traced("--from-s", "0.5", "--until-s", "2")
+    assert tuple(rows[0]) == TRACE_COLUMNS and len(rows) == 46  # 0.5-2.0 s at 30 steps/s, both ends in
+    assert float(rows[0]["time_s"]) == pytest.approx(0.5, abs=1e-3) and float(rows[-1]["time_s"]) == pytest.approx(2.0, abs=1e-3)
+    assert {r["perception"] for r in rows} == {"lane"} and {r["warning"] for r in rows} <= {"clear", "warning", "stop"}
+    rows = traced()  # the whole run: the box comes into the lane's 60 m ahead, nearer step by step
+    box = build_scenario(sim.track, "lane_box", 0).obstacles[0]
+    ahead = [(float(r["progress_m"]), float(r["gt_in_lane_distance_m"])) for r in rows if r["gt_in_lane_index"] == "0"]
+    assert len(ahead) > 30 and ahead[0][1] > 50.0 and ahead[-1][1] < 10.0
+    assert all(b[1] < a[1] for a, b in zip(ahead, ahead[1:], strict=False) if b[0] > a[0])
+    assert box.s_m == pytest.approx(ahead[0][0] + ahead[0][1], abs=5.0)  # bumper + distance: where the box stands
+
 
 def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN001
     from drivelab.cli import main
@@ -925,6 +947,15 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     (tmp_path / "p" / "lane").mkdir(parents=True)
     rc = main(base)  # a lane network is there already: --resume or another folder, before any training
     assert rc == 2 and "--resume" in capsys.readouterr().err and not (tmp_path / "p" / "steering").exists()
+    trace = ["agv", "trace", str(tmp_path / "no_pilot"), "--track", "2", "--out", str(tmp_path / "t.csv")]
+    for args, what in (
+        (["--scenario", "lane_bx"], "lane_box"),
+        (["--scenario", "lane_box", "--scenario-seed", "-1"], "scenario seeds"),
+        (["--scenario", "lane_box", "--from-s", "5", "--until-s", "1"], "--until-s"),
+        (["--scenario", "lane_box"], "no_pilot"),
+    ):
+        rc = main([*trace, *args])
+        assert rc == 2 and what in capsys.readouterr().err and not (tmp_path / "t.csv").exists()
 
 
 def test_the_threshold_is_chosen_on_validation_drives_and_refuses_held_out_ones() -> None:

@@ -588,6 +588,17 @@ class CameraAvoidingPilot:
         self.state, self.estimate, self.lane_reading, self.other_lane_reading = "clear", ObstacleEstimate(False), None, None
         self._holding = self._mirror_view = False
 
+    @property
+    def holding(self) -> bool:
+        """The pass holds the other lane: the lane network steers on the mirrored frame (``avoid-hold``, ``hold``)."""
+        return self._holding
+
+    @property
+    def mirrored(self) -> bool:
+        """Latched once the other lane is held with the obstacle out of the camera's path: while the pass is on, the
+        perception looks at the mirrored frame."""
+        return self._mirror_view
+
     def looking_through(self) -> PerceptionEstimator:
         """The perception in charge: the pass perception (if any) from the pass's start or hold until the return is over."""
         arb = self.arbitration

@@ -200,6 +200,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     sp.set_defaults(handler=cmd_set_perception)
 
+    t = agv.add_parser(
+        "trace",
+        help="drive a camera pilot through one scenario run and write what it read and decided, step by step (CSV)",
+        description="One scenario run of a camera pilot (drivelab agv train-pilot) with a CSV row per step: the ground truth "
+        "(the car's pose, the nearest obstacle in its path and in its lane) beside the pilot's readings (the in-path estimate, "
+        "its own and the other lane) and decisions (the avoiding network's share, pass, hold, mirror, creep, wait, speed "
+        "cap). Prints the run's metrics. Held-out tracks and seeds are allowed: this grades nothing, it explains a run.",
+    )
+    t.add_argument("pilot", type=Path, help="a camera pilot folder (drivelab agv train-pilot)")
+    t.add_argument("--track", type=int, required=True, help="track seed")
+    t.add_argument("--scenario", required=True, help="scenario name (lane_box, lane_cones, stopped_car, lane_blocked, ...)")
+    t.add_argument("--scenario-seed", type=int, default=0, help="the obstacles' placement seed (default 0)")
+    t.add_argument("--out", type=Path, required=True, help="the trace, a CSV file")
+    t.add_argument("--from-s", type=float, default=0.0, metavar="S", help="trace from this simulated time (default 0)")
+    t.add_argument("--until-s", type=float, default=None, metavar="S", help="... until this one (default: the run's end)")
+    t.add_argument("--speed", type=float, default=9.0, help="set speed in mph (default 9)")
+    t.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
+    t.set_defaults(handler=cmd_trace)
+
     b = agv.add_parser(
         "build-pilot",
         help="the whole camera-pilot recipe of docs/agv.md in one resumable command (hours on 2 cores)",
@@ -520,6 +539,35 @@ def cmd_set_perception(args: argparse.Namespace) -> int:
             f"note: it reads the car's own lane, but {args.pilot / PILOT_CARD} has arbitration.lane_wait_m 0 (a card from before "
             "version 7 keeps what it was measured with); set it (default 4.5) to hold a pass while that lane reads taken"
         )
+    return 0
+
+
+def cmd_trace(args: argparse.Namespace) -> int:
+    import math
+
+    from drivelab.agv.pilot import CameraAvoidingPilot
+    from drivelab.agv.trace import PilotTracePart
+    from drivelab.driving.agv import run_scenario
+    from drivelab.sim.scenario import check_scenario_seeds
+    from drivelab.sim.simulator import Simulator
+    from drivelab.types import MPH_TO_MPS
+
+    _scenarios(args.scenario)  # an unknown name lists the valid ones
+    check_scenario_seeds([args.scenario_seed])
+    until = math.inf if args.until_s is None else args.until_s
+    if until < args.from_s:
+        raise ValueError(f"--until-s ({until}) must not be before --from-s ({args.from_s})")
+    pilot = CameraAvoidingPilot.load(args.pilot, speed_mph=args.speed)
+    trace = PilotTracePart(pilot, args.out, args.from_s, until)
+    sim = Simulator(args.track, _sim_config(args.no_scenery))
+    run, _ = run_scenario(sim, pilot, args.scenario, args.scenario_seed, args.speed * MPH_TO_MPS, parts=[trace])
+    backs = ", ".join("never" if math.isinf(r.time_s) else f"{r.time_s:.1f} s" for r in run.returns) or "no pass"
+    print(
+        f"{args.pilot} on track {args.track}, {args.scenario} seed {args.scenario_seed}: route {run.route_completion_pct:.1f} %, "
+        f"driving score {run.driving_score:.1f}, collisions {sum(run.collisions.values())}, back in the lane after {backs}, "
+        f"clearance {run.min_clearance_m:.2f} m"
+    )
+    print(f"wrote {len(trace.rows)} steps to {args.out}")
     return 0
 
 
