@@ -950,6 +950,7 @@ def test_cli_errors_name_what_is_wrong(tmp_path, capsys) -> None:  # noqa: ANN00
     trace = ["agv", "trace", str(tmp_path / "no_pilot"), "--track", "2", "--out", str(tmp_path / "t.csv")]
     for args, what in (
         (["--scenario", "lane_bx"], "lane_box"),
+        (["--scenario", "all"], "one scenario name"),
         (["--scenario", "lane_box", "--scenario-seed", "-1"], "scenario seeds"),
         (["--scenario", "lane_box", "--from-s", "5", "--until-s", "1"], "--until-s"),
         (["--scenario", "lane_box"], "no_pilot"),

@@ -552,7 +552,8 @@ def cmd_trace(args: argparse.Namespace) -> int:
     from drivelab.sim.simulator import Simulator
     from drivelab.types import MPH_TO_MPS
 
-    _scenarios(args.scenario)  # an unknown name lists the valid ones
+    if len(_scenarios(args.scenario)) != 1 or args.scenario == "all":  # an unknown name lists the valid ones
+        raise ValueError(f"--scenario takes one scenario name, got {args.scenario!r}")
     check_scenario_seeds([args.scenario_seed])
     until = math.inf if args.until_s is None else args.until_s
     if until < args.from_s:
@@ -562,10 +563,11 @@ def cmd_trace(args: argparse.Namespace) -> int:
     sim = Simulator(args.track, _sim_config(args.no_scenery))
     run, _ = run_scenario(sim, pilot, args.scenario, args.scenario_seed, args.speed * MPH_TO_MPS, parts=[trace])
     backs = ", ".join("never" if math.isinf(r.time_s) else f"{r.time_s:.1f} s" for r in run.returns) or "no pass"
+    clear = f"clearance {run.min_clearance_m:.2f} m" if math.isfinite(run.min_clearance_m) else "nothing passed beside"
     print(
         f"{args.pilot} on track {args.track}, {args.scenario} seed {args.scenario_seed}: route {run.route_completion_pct:.1f} %, "
-        f"driving score {run.driving_score:.1f}, collisions {sum(run.collisions.values())}, back in the lane after {backs}, "
-        f"clearance {run.min_clearance_m:.2f} m"
+        f"driving score {run.driving_score:.1f}, collisions {sum(run.collisions.values())}, "
+        f"back in the lane after passing: {backs}; {clear}"
     )
     print(f"wrote {len(trace.rows)} steps to {args.out}")
     return 0
