@@ -2,7 +2,7 @@
 the car was.
 
 Every finding of docs/agv.md's "What it needed" came from such a trace: a pass that never ended, a free lane read taken,
-a taper held 10 m too long. :class:`PilotTracePart` writes one CSV row per step of a drive — the simulator's ground
+a pass held on by the next group of cones. :class:`PilotTracePart` writes one CSV row per step of a drive — the simulator's ground
 truth (the car's pose, the nearest obstacle in its path and in its lane), the pilot's readings (the in-path estimate,
 its own and the other lane's) and its decisions (the avoiding network's share, pass, hold, mirror, creep, wait, the
 speed cap); ``drivelab agv trace`` drives one scenario run with it.
@@ -48,7 +48,7 @@ def _reading(e: ObstacleEstimate | None) -> tuple[str, str]:
 
 class PilotTracePart(BasePart):
     """Writes ``path`` (CSV, :data:`TRACE_COLUMNS`) at the drive's end: one row per step of ``pilot`` from ``from_s`` to
-    ``until_s`` of simulated time. Written atomically: an interrupted drive leaves no half file."""
+    ``until_s`` of simulated time. Written atomically; an interrupted drive writes the steps traced until then."""
 
     def __init__(self, pilot: CameraAvoidingPilot, path: str | os.PathLike[str], from_s: float = 0.0, until_s: float = math.inf) -> None:
         self.pilot, self.path, self.from_s, self.until_s = pilot, path, from_s, until_s
@@ -63,10 +63,8 @@ class PilotTracePart(BasePart):
             return
         arb, c = p.arbitration, step.controls
         sc, car = sim.scenario, sim.config.vehicle
-        in_path = nearest_in_path(sim.track, sc, gt, car) if sc.obstacles else None
-        in_lane = nearest_in_lane(sim.track, sc, gt, car) if sc.obstacles else None
+        in_path, in_lane = nearest_in_path(sim.track, sc, gt, car), nearest_in_lane(sim.track, sc, gt, car)
         looking = "pass" if p.pass_perception is not None and p.looking_through() is p.pass_perception else "lane"
-        lead = arb.lead_mps
         self.rows.append([
             _num(gt.time_s), _num(gt.progress_m), _num(gt.lateral_offset_m), _num(math.degrees(gt.heading_error_rad), 2),
             _num(gt.speed_mps), _num(gt.lane_curvature_inv_m, 4), _num(c.steering), _num(c.throttle), _num(c.brake),
@@ -76,7 +74,7 @@ class PilotTracePart(BasePart):
             looking, *_reading(p.estimate), *_reading(p.lane_reading), *_reading(p.other_lane_reading),
             p.state, _num(arb.weight), str(int(arb.passing)), str(int(p.holding)), str(int(p.mirrored)),
             str(int(arb.creeping)), str(int(arb.blocked)), _num(arb.pass_end_m - arb.odometer_m),
-            str(int(arb.sighted)), _num(arb.last_sighting_ahead_m), _num(lead), _num(p.policy.distance_m), _num(p.policy.cap_mps),
+            str(int(arb.sighted)), _num(arb.last_sighting_ahead_m), _num(arb.lead_mps), _num(p.policy.distance_m), _num(p.policy.cap_mps),
         ])  # fmt: skip
 
     def close(self) -> None:

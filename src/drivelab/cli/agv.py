@@ -552,7 +552,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
     from drivelab.sim.simulator import Simulator
     from drivelab.types import MPH_TO_MPS
 
-    if len(_scenarios(args.scenario)) != 1 or args.scenario == "all":  # an unknown name lists the valid ones
+    if len(_scenarios(args.scenario)) != 1:  # an unknown name lists the valid ones; all is seven
         raise ValueError(f"--scenario takes one scenario name, got {args.scenario!r}")
     check_scenario_seeds([args.scenario_seed])
     until = math.inf if args.until_s is None else args.until_s
