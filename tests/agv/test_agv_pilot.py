@@ -6,6 +6,7 @@ import csv
 import json
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -102,6 +103,8 @@ def test_the_speed_integral_does_not_wind_up_while_the_throttle_is_saturated() -
 
 
 class _FakeSteering:
+    card = SimpleNamespace(camera=None)  # trained on an unknown camera (ModelPilot.card.camera)
+
     def __init__(self, steering: float = 0.25) -> None:
         self.seen: list[Observation] = []
         self.steering = steering
@@ -470,6 +473,60 @@ def test_held_in_the_other_lane_the_pilot_reads_its_own_lane_on_the_unmirrored_f
     assert old.arbitration.passing and old.lane_reading is None  # a perception without a lane head: nothing read
 
 
+@pytest.mark.parametrize("confirm", [3, 1])
+def test_a_pass_held_on_only_by_the_lane_wait_is_held_from_a_viewpoint_moved_away_from_the_cars_lane(confirm: int) -> None:
+    from drivelab.data.augment import shift_viewpoint
+    from drivelab.sim.camera import Camera, CameraConfig
+
+    arb = ArbitrationConfig(blend_s=0.0, pass_steering="hold", hold_inward_m=1.0, hold_inward_confirm=confirm)
+    view, lane = _LanePerception(12.0, math.inf), _SideSteering()
+    pilot = CameraAvoidingPilot(_FakeSteering(0.1), view, lane=lane, arbitration=arb)  # type: ignore[arg-type]
+    pilot.check_rig({"center": CameraConfig()})
+    pilot.reset()
+    frame = np.random.default_rng(0).integers(0, 256, (160, 320, 3), dtype=np.uint8)
+    t = 0.0
+
+    def drive(n: int, speed: float) -> None:
+        nonlocal t
+        for _ in range(n):
+            pilot.act(Observation(frames={"center": frame.copy()}, speed_mps=speed, time_s=t))
+            t += 0.05
+
+    drive(25, 0.0)  # a box 12 m ahead, judged standing: held on the mirrored frame
+    view.distance_m = math.inf
+    drive(10, 4.0)  # beside it: the sightings keep the pass on, the hold keeps the other lane's center
+    assert pilot.holding and not pilot.arbitration.lane_waiting and not pilot.holding_inward
+    np.testing.assert_array_equal(lane.seen[-1].frame("center"), frame[:, ::-1])
+    view.lane_m = 20.0  # the next obstacle in the car's lane, 20 m on
+    drive(120, 4.0)  # 24 m on: beyond where the sightings alone ended the pass, the lane wait holds it on
+    assert pilot.arbitration.passing and pilot.arbitration.lane_waiting and pilot.holding_inward
+    held = lane.seen[-1].frame("center").astype(float)
+    # the mirrored frame as seen from 1 m to the right (mirrored), i.e. 1 m farther from the car's lane (left +): the lane
+    # network centers that viewpoint, and the car keeps 1 m nearer its lane
+    away = shift_viewpoint(frame, Camera(CameraConfig()), 1.0, 0.0)[:, ::-1].astype(float)
+    toward = shift_viewpoint(frame, Camera(CameraConfig()), -1.0, 0.0)[:, ::-1].astype(float)
+    assert np.abs(held - away).mean() < 1.0 < np.abs(held - toward).mean()
+    assert np.abs(held - frame[:, ::-1]).mean() > 10.0
+    # ... and it reads its own lane from where the hold had kept it: the frame as it is, seen from 1 m farther out
+    # (nearer, the lane head read that lane taken 0 m ahead on every frame)
+    np.testing.assert_array_equal(view.lane_seen[-1].frame("center"), shift_viewpoint(frame, Camera(CameraConfig()), 1.0, 0.0))
+    read = []
+    for i in range(45):  # 9 m of readings taken 2 frames in a row, then free: they count only with hold_inward_confirm 1
+        view.lane_m = 20.0 if i % 3 < 2 else math.inf
+        drive(1, 4.0)
+        read.append(pilot.lane_reading)
+    assert pilot.arbitration.passing == (confirm == 1)
+    assert read[1] == ObstacleEstimate(True, 20.0)  # what it read, counted or not
+    view.lane_m = math.inf
+    drive(40, 4.0)  # the lane read free: 4.5 m on, the pass is over and the lane network steers on the frame as it is
+    assert not pilot.arbitration.passing and not pilot.holding_inward
+    np.testing.assert_array_equal(lane.seen[-1].frame("center"), frame)
+    with pytest.raises(ValueError, match="hold_inward_m"):
+        ArbitrationConfig(hold_inward_m=-1.0)
+    with pytest.raises(ValueError, match="hold_inward_confirm"):
+        ArbitrationConfig(hold_inward_confirm=0)
+
+
 def test_a_pass_that_stands_with_the_other_lane_read_free_creeps_on_until_that_lane_reads_taken() -> None:
     cfg = ArbitrationConfig(blend_s=0.0)
     dt, near, free, taken = 0.05, ObstacleEstimate(True, 3.0), ObstacleEstimate(False), ObstacleEstimate(True, 5.0)
@@ -767,6 +824,13 @@ def test_pilot_folders_are_refused_with_the_file_and_the_field(tmp_path) -> None
     old = PilotCard.read(tmp_path / PILOT_CARD)  # a version-10 card: a creep ended unsighted, the integral held standing
     assert not old.arbitration.creep_until_passed and not old.speed.reset_integral_standing
     assert old.arbitration.wait_when_blocked and old.arbitration.min_lead_mps == 0.3  # what version 10 brought stays
+    write_pilot_card(tmp_path, lane=True, pass_perception=True)
+    assert PilotCard.read(tmp_path / PILOT_CARD).arbitration.hold_inward_m == 1.0
+    v11 = json.loads((tmp_path / PILOT_CARD).read_text())
+    del v11["arbitration"]["hold_inward_m"], v11["arbitration"]["hold_inward_confirm"]
+    (tmp_path / PILOT_CARD).write_text(json.dumps({**v11, "format_version": 11}))
+    old = PilotCard.read(tmp_path / PILOT_CARD)  # a version-11 card: the hold kept the other lane's center
+    assert old.arbitration.hold_inward_m == 0.0 and old.arbitration.hold_inward_confirm == 1 and old.arbitration.creep_until_passed
     write_pilot_card(tmp_path, lane=True)
     with pytest.raises(MissingFileError, match="steering"):
         CameraAvoidingPilot.load(tmp_path)  # the card is there, the sub-folders are not

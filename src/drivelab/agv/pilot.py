@@ -10,7 +10,8 @@ A pilot folder (kind ``agv-camera``) holds
   --lane-returns``, their returns to the lane after a pass: :func:`drivelab.agv.record.split_returning`):
   it drives whenever no obstacle is being passed and brings the car back to its lane center
   after a pass (see :class:`Arbitration`); on the mirrored frame, where the other lane looks like
-  its own, it holds the other lane while the pass goes on (``pass_steering``);
+  its own, it holds the other lane while the pass goes on (``pass_steering``), nearer the car's own lane once only the
+  lane wait keeps the pass on (``hold_inward_m``: the mirrored frame seen from a viewpoint moved away from that lane);
 - ``pass_perception/`` (optional) — a second perception model, looked through from a pass's start until the
   return is over (:attr:`Arbitration.returning`): one trained on the pilot's own drives off its lane
   (``drivelab agv train-perception --recordings``), where the first one, trained on the expert's poses, sees obstacles
@@ -61,11 +62,12 @@ import numpy as np
 from drivelab import _validate as v
 from drivelab.agv.perception import PerceptionEstimator
 from drivelab.cloning.pilot import ModelPilot, SteeringModel
+from drivelab.data.augment import shift_viewpoint
 from drivelab.driving.agv import ObstacleEstimate, WarningLogic
 from drivelab.driving.pilots import PilotKind, PilotOptions
 from drivelab.driving.speed import split_throttle
 from drivelab.errors import FileFormatError, MissingFileError
-from drivelab.sim.camera import CameraConfig
+from drivelab.sim.camera import Camera, CameraConfig
 from drivelab.types import MPH_TO_MPS, Controls, Observation
 
 PILOT_FORMAT = "drivelab-agv-camera-pilot"
@@ -74,8 +76,8 @@ PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s, 9 the arbitration's unstick_s (and
 #: avoid_from_m 17 m, was 20) and the speed's creep_gap_m and creep_mps, 10 the arbitration's wait_when_blocked (and
 #: min_lead_mps 0.3, was 0.8) and the speed's stand_at_zero_cap, 11 the arbitration's creep_until_passed and the speed's
-#: reset_integral_standing; older folders still load, as they were measured
-PILOT_FORMAT_VERSION = 11
+#: reset_integral_standing, 12 the arbitration's hold_inward_m; older folders still load, as they were measured
+PILOT_FORMAT_VERSION = 12
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
 
@@ -206,12 +208,27 @@ class ArbitrationConfig:
     #: lifted after 0.6 s unseen, the hold began, and the car drove into them (tuning track 10013, held-out 10030); the
     #: other lane read taken all along
     wait_when_blocked: bool = True
+    #: a held pass that goes on only for the lane wait (:attr:`Arbitration.lane_waiting`: the car is ``pass_length_m``
+    #: beyond its last sighting, the obstacle behind) holds the other lane this much nearer its own lane: the mirrored
+    #: lane network steers from a viewpoint moved this far away from the car's lane (a flat-ground viewpoint shift,
+    #: :func:`drivelab.data.augment.shift_viewpoint`), so the car ends up that much nearer it; the lane wait then reads
+    #: the car's lane on the unmirrored frame from that viewpoint too, where the hold had kept the car (from 2.7 m out,
+    #: traced, the lane head read it taken 0 m ahead on every frame and the pass never ended). Without it the hold keeps
+    #: the other lane's center (3.7 m out; 3.77 traced) where the expert keeps 2.3 m, and the way back from there was the
+    #: slowest (10034, 5.5 s). Obstacles reach at most 1.42 m from the lane's center toward the other lane (a stopped car 0.3 m
+    #: off and yawed 0.1 rad; a box: 1.26; a taper's inner cone: 1.2), so 1.0 m nearer leaves the body (0.9 m half
+    #: width) at least 0.38 m clear of the next group's. 0 (before card version 12): off
+    hold_inward_m: float = 1.0
+    #: from that moved viewpoint a reading of the car's lane taken counts for the lane wait only as the ``n``-th in a row:
+    #: after the last group had passed, it read that lane taken 0-6 m ahead in runs of 1-2 frames every ~0.5 s, and the
+    #: pass went on 6 s (10034, seed 20001, traced); a group truly there reads taken for many frames in a row
+    hold_inward_confirm: int = 3
 
     def __post_init__(self) -> None:
         o = "ArbitrationConfig"
         for f in ("avoid_from_m", "judge_s", "pass_length_m", "lead_window_s", "new_obstacle_m", "hold_within_m"):
             v.positive(o, f, getattr(self, f))
-        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m", "lane_wait_m", "unstick_s"):
+        for f in ("blend_s", "min_lead_mps", "stopped_lead_mps", "return_m", "lane_wait_m", "unstick_s", "hold_inward_m"):
             v.non_negative(o, f, getattr(self, f))
         if self.stopped_lead_mps > self.min_lead_mps:
             raise ValueError(f"{o}.stopped_lead_mps ({self.stopped_lead_mps}) must not exceed min_lead_mps ({self.min_lead_mps})")
@@ -221,6 +238,8 @@ class ArbitrationConfig:
             raise ValueError(
                 f"ArbitrationConfig.pass_perception_from must be one of {PASS_PERCEPTION_FROM}, got {self.pass_perception_from!r}"
             )
+        if not isinstance(self.hold_inward_confirm, int) or self.hold_inward_confirm < 1:
+            raise ValueError(f"{o}.hold_inward_confirm must be an integer >= 1, got {self.hold_inward_confirm!r}")
         if self.judge_s > self.lead_window_s:
             raise ValueError(f"ArbitrationConfig.judge_s ({self.judge_s}) must not exceed lead_window_s ({self.lead_window_s})")
 
@@ -254,6 +273,7 @@ class Arbitration:
         self.weight = 0.0
         self.lead_mps: float | None = None  #: the fitted speed of the obstacle being approached (None: not judged yet)
         self.pass_end_m = -math.inf  #: the odometer reading at which the pass is over
+        self._sighted_end_m = -math.inf  # ... by the sightings alone (the lane wait may extend it)
         self._seen: list[tuple[float, float]] = []  # (time s, position in odometer m) of the current obstacle
         self._moving = False  # the current obstacle has been fitted faster than min_lead_mps
         self._time_s: float | None = None
@@ -271,6 +291,11 @@ class Arbitration:
     def following(self) -> bool:
         """The obstacle being approached has been fitted moving (a car to follow) and no pass is on."""
         return self._moving and not self.passing
+
+    @property
+    def lane_waiting(self) -> bool:
+        """The pass goes on only for the lane wait: the car is beyond where its sightings alone would have ended it."""
+        return self.passing and self.odometer_m >= self._sighted_end_m
 
     @property
     def returning(self) -> bool:
@@ -318,12 +343,13 @@ class Arbitration:
             while time_s - self._seen[0][0] > cfg.lead_window_s:
                 self._seen.pop(0)
             if self.passing:
-                self.pass_end_m = max(self.pass_end_m, pos + cfg.pass_length_m)
+                self._sighted_end_m = max(self._sighted_end_m, pos + cfg.pass_length_m)
+                self.pass_end_m = max(self.pass_end_m, self._sighted_end_m)
             else:
                 self.lead_mps = self._fit_lead()
                 if self.lead_mps is not None:
                     if self.lead_mps < (cfg.stopped_lead_mps if self._moving else cfg.min_lead_mps):
-                        self.pass_end_m = pos + cfg.pass_length_m
+                        self.pass_end_m = self._sighted_end_m = pos + cfg.pass_length_m
                     self._moving = self._moving or self.lead_mps >= cfg.min_lead_mps
         if lane is not None and lane.in_path and self.passing and cfg.lane_wait_m > 0:
             self.pass_end_m = max(self.pass_end_m, self.odometer_m + cfg.lane_wait_m)
@@ -488,6 +514,8 @@ class PilotCard:
             arb = {"wait_when_blocked": False, "min_lead_mps": 0.8, **arb}  # and standing below 0.8 m/s
         if version < 11 and isinstance(arb, dict):  # before: a creep ended once the obstacle was no longer sighted
             arb = {"creep_until_passed": False, **arb}
+        if version < 12 and isinstance(arb, dict):  # before: the hold kept the other lane's center throughout
+            arb = {"hold_inward_m": 0.0, "hold_inward_confirm": 1, **arb}
         arbitration = _settings(ArbitrationConfig, arb, "arbitration", p)
         return cls(os.fspath(p), parts["steering"], parts["perception"], speed, raw, parts["lane"], arbitration, parts["pass_perception"])  # type: ignore[arg-type]
 
@@ -550,7 +578,10 @@ class CameraAvoidingPilot:
         self.estimate = ObstacleEstimate(False)
         self.lane_reading: ObstacleEstimate | None = None  #: the car's own lane, as read this step (None: not read)
         self.other_lane_reading: ObstacleEstimate | None = None  #: the other lane, as read this step (None: not read)
-        self._holding = self._mirror_view = False
+        self._holding = self._mirror_view = self._inward = False
+        self._lane_run = 0  # the inward hold's lane readings taken in a row
+        self._rig_center: CameraConfig | None = None  # the drive's center camera (check_rig), for the inward hold's view
+        self._camera: Camera | None = None
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str], speed_mph: float = 9.0, backend: str = "auto") -> CameraAvoidingPilot:
@@ -574,6 +605,17 @@ class CameraAvoidingPilot:
         self.steering.check_rig(rig)
         if self.lane is not None:
             self.lane.check_rig(rig)
+        self._rig_center, self._camera = rig.get("center"), None
+
+    def _center_camera(self, frame: np.ndarray) -> Camera:
+        """The camera the frames come from: the drive's (``check_rig``), else the one the lane network was trained on, else
+        the Udacity rig's center camera; at the frame's size."""
+        h, w = frame.shape[:2]
+        if self._camera is None or (self._camera.height, self._camera.width) != (h, w):
+            trained = None if self.lane is None else self.lane.card.camera
+            conf = self._rig_center or (CameraConfig(**trained) if trained else CameraConfig())
+            self._camera = Camera(conf if (conf.width_px, conf.height_px) == (w, h) else conf.resized(w, h))
+        return self._camera
 
     def reset(self) -> None:
         self.steering.reset()
@@ -586,7 +628,8 @@ class CameraAvoidingPilot:
         self.policy.reset()
         self.logic.reset()
         self.state, self.estimate, self.lane_reading, self.other_lane_reading = "clear", ObstacleEstimate(False), None, None
-        self._holding = self._mirror_view = False
+        self._holding = self._mirror_view = self._inward = False
+        self._lane_run = 0
 
     @property
     def holding(self) -> bool:
@@ -598,6 +641,12 @@ class CameraAvoidingPilot:
         """Latched once the other lane is held with the obstacle out of the camera's path: while the pass is on, the
         perception looks at the mirrored frame."""
         return self._mirror_view
+
+    @property
+    def holding_inward(self) -> bool:
+        """The hold steers from the viewpoint moved away from the car's lane (``hold_inward_m``): latched from when the pass
+        first goes on only for the lane wait until the hold ends."""
+        return self._inward
 
     def looking_through(self) -> PerceptionEstimator:
         """The perception in charge: the pass perception (if any) from the pass's start or hold until the return is over."""
@@ -627,15 +676,26 @@ class CameraAvoidingPilot:
         # the car's own lane, from the unmirrored frame (the mirrored one shows it as the other lane); read while a pass is on
         lane = None
         reads_lane = arb.passing and getattr(looking, "reads_lane", False)  # a v1 model reads no lane
+        counted = None  # the reading the lane wait counts
         if reads_lane and arb.config.lane_wait_m > 0:
-            lane = looking.lane(seen) if mirror else looking.lane_estimate
+            if mirror and self._inward:  # held nearer the lane: read it from where the hold had kept the car (traced:
+                # from 2.7 m out the lane head read the car's own lane taken 0 m ahead on every frame, and the pass never ended)
+                out = shift_viewpoint(frame, self._center_camera(frame), arb.config.hold_inward_m, 0.0)
+                lane = looking.lane(Observation(frames={"center": out}, speed_mps=v_mps, time_s=t_s))
+                self._lane_run = self._lane_run + 1 if lane.in_path else 0
+                confirmed = self._lane_run >= arb.config.hold_inward_confirm
+                counted = lane if confirmed or not lane.in_path else ObstacleEstimate(False)
+            else:
+                lane = counted = looking.lane(seen) if mirror else looking.lane_estimate
+        if not (mirror and self._inward):
+            self._lane_run = 0
         self.lane_reading = lane
         # the other lane (on the mirrored frame it is the car's own), read while a pass stands or creeps
         other = None
         if reads_lane and arb.config.unstick_s > 0 and (v_mps < STAND_MPS or arb.creeping):
             other = looking.lane_estimate if mirror else looking.lane(mirrored())
         self.other_lane_reading = other
-        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s, lane, other)
+        w = 1.0 if self.lane is None else arb.update(self.estimate, v_mps, t_s, counted, other)
         mode = arb.config.pass_steering if self.lane is not None else "avoid"
         if w == 0.0:
             self._holding = self._mirror_view = False
@@ -650,11 +710,21 @@ class CameraAvoidingPilot:
         ):
             self._holding = True  # latched until the pass has blended out: the next cone of a taper does not swerve again
         self._mirror_view = self._mirror_view or (self._holding and arb.passing and not arb.sighted)
+        inward_m = arb.config.hold_inward_m
+        # latched like the hold: through the blend at the pass's end too, where the unshifted view would steer out again
+        self._inward = self._holding and inward_m > 0.0 and (self._inward or arb.lane_waiting)
         steer = 0.0
         if w > 0.0:  # a network with no share is not run
             # held: the lane network on the mirrored frame sees the other lane as its own; its mirrored steering keeps it
             # (the plateau of a pass, which the avoiding network cannot tell from the way back)
-            steer = w * (-self.lane.act(mirrored()).steering if self._holding else self.steering.act(seen).steering)  # type: ignore[union-attr]
+            if self._holding:
+                held = mirrored()
+                if self._inward:  # on the mirrored frame the car's own lane is to the left: move the viewpoint right
+                    view = shift_viewpoint(held.frame("center"), self._center_camera(frame), -inward_m, 0.0)
+                    held = Observation(frames={"center": view}, speed_mps=v_mps, time_s=t_s)
+                steer = -w * self.lane.act(held).steering  # type: ignore[union-attr]
+            else:
+                steer = w * self.steering.act(seen).steering
         if self.lane is not None and w < 1.0:
             steer += (1.0 - w) * self.lane.act(seen).steering
         self.state = self.logic.update(self.estimate, v_mps, t_s)

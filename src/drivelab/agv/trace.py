@@ -4,7 +4,7 @@ the car was.
 Every finding of docs/agv.md's "What it needed" came from such a trace: a pass that never ended, a free lane read taken,
 a pass held on by the next group of cones. :class:`PilotTracePart` writes one CSV row per step of a drive — the simulator's ground
 truth (the car's pose, the nearest obstacle in its path and in its lane), the pilot's readings (the in-path estimate,
-its own and the other lane's) and its decisions (the avoiding network's share, pass, hold, mirror, creep, wait, the
+its own and the other lane's) and its decisions (the avoiding network's share, pass, hold, mirror, the inward hold, creep, wait, the
 speed cap); ``drivelab agv trace`` drives one scenario run with it.
 """
 
@@ -31,7 +31,7 @@ TRACE_COLUMNS = (
     # what the pilot read (its perception in charge: "lane" or "pass")
     "perception", "in_path", "in_path_distance_m", "lane_taken", "lane_distance_m", "other_lane_taken", "other_lane_distance_m",
     # what it decided
-    "warning", "avoid_weight", "passing", "holding", "mirrored", "creeping", "blocked", "pass_end_ahead_m",
+    "warning", "avoid_weight", "passing", "holding", "mirrored", "holding_inward", "creeping", "blocked", "pass_end_ahead_m",
     "sighted", "last_sighting_ahead_m", "lead_mps", "tracked_distance_m", "speed_cap_mps",
 )  # fmt: skip
 
@@ -73,7 +73,7 @@ class PilotTracePart(BasePart):
             "" if in_lane is None else str(in_lane.index), "" if in_lane is None else _num(in_lane.distance_m),
             looking, *_reading(p.estimate), *_reading(p.lane_reading), *_reading(p.other_lane_reading),
             p.state, _num(arb.weight), str(int(arb.passing)), str(int(p.holding)), str(int(p.mirrored)),
-            str(int(arb.creeping)), str(int(arb.blocked)), _num(arb.pass_end_m - arb.odometer_m),
+            str(int(p.holding_inward)), str(int(arb.creeping)), str(int(arb.blocked)), _num(arb.pass_end_m - arb.odometer_m),
             str(int(arb.sighted)), _num(arb.last_sighting_ahead_m), _num(arb.lead_mps), _num(p.policy.distance_m), _num(p.policy.cap_mps),
         ])  # fmt: skip
 

@@ -205,7 +205,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="drive a camera pilot through one scenario run and write what it read and decided, step by step (CSV)",
         description="One scenario run of a camera pilot (drivelab agv train-pilot) with a CSV row per step: the ground truth "
         "(the car's pose, the nearest obstacle in its path and in its lane) beside the pilot's readings (the in-path estimate, "
-        "its own and the other lane) and decisions (the avoiding network's share, pass, hold, mirror, creep, wait, speed "
+        "its own and the other lane) and decisions (the avoiding network's share, pass, hold, mirror, inward hold, creep, wait, speed "
         "cap). Prints the run's metrics. Held-out tracks and seeds are allowed: this grades nothing, it explains a run.",
     )
     t.add_argument("pilot", type=Path, help="a camera pilot folder (drivelab agv train-pilot)")
