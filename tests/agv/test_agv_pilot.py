@@ -523,8 +523,9 @@ def test_a_pass_held_on_only_by_the_lane_wait_is_held_from_a_viewpoint_moved_awa
     np.testing.assert_array_equal(lane.seen[-1].frame("center"), frame)
     with pytest.raises(ValueError, match="hold_inward_m"):
         ArbitrationConfig(hold_inward_m=-1.0)
-    with pytest.raises(ValueError, match="hold_inward_confirm"):
-        ArbitrationConfig(hold_inward_confirm=0)
+    for bad in (0, True, 2.5):
+        with pytest.raises(ValueError, match="hold_inward_confirm"):
+            ArbitrationConfig(hold_inward_confirm=bad)  # type: ignore[arg-type]
 
 
 def test_a_pass_that_stands_with_the_other_lane_read_free_creeps_on_until_that_lane_reads_taken() -> None:

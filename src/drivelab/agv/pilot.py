@@ -238,7 +238,7 @@ class ArbitrationConfig:
             raise ValueError(
                 f"ArbitrationConfig.pass_perception_from must be one of {PASS_PERCEPTION_FROM}, got {self.pass_perception_from!r}"
             )
-        if not isinstance(self.hold_inward_confirm, int) or self.hold_inward_confirm < 1:
+        if isinstance(self.hold_inward_confirm, bool) or not isinstance(self.hold_inward_confirm, int) or self.hold_inward_confirm < 1:
             raise ValueError(f"{o}.hold_inward_confirm must be an integer >= 1, got {self.hold_inward_confirm!r}")
         if self.judge_s > self.lead_window_s:
             raise ValueError(f"ArbitrationConfig.judge_s ({self.judge_s}) must not exceed lead_window_s ({self.lead_window_s})")
