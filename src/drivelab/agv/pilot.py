@@ -76,7 +76,7 @@ PILOT_FORMAT = "drivelab-agv-camera-pilot"
 #: 7 the arbitration's lane_wait_m, 8 the speed's follow_gap_m and follow_time_gap_s, 9 the arbitration's unstick_s (and
 #: avoid_from_m 17 m, was 20) and the speed's creep_gap_m and creep_mps, 10 the arbitration's wait_when_blocked (and
 #: min_lead_mps 0.3, was 0.8) and the speed's stand_at_zero_cap, 11 the arbitration's creep_until_passed and the speed's
-#: reset_integral_standing, 12 the arbitration's hold_inward_m; older folders still load, as they were measured
+#: reset_integral_standing, 12 the arbitration's hold_inward_m and hold_inward_confirm; older folders still load, as they were measured
 PILOT_FORMAT_VERSION = 12
 PILOT_CARD = "agv_pilot.json"
 STEERING_DIR, PERCEPTION_DIR, LANE_DIR, PASS_PERCEPTION_DIR = "steering", "perception", "lane", "pass_perception"
