@@ -1,11 +1,11 @@
 """A step-by-step trace of the camera-only avoiding pilot beside the ground truth: what it read, what it decided, where
 the car was.
 
-Every finding of docs/agv.md's "What it needed" came from such a trace: a pass that never ended, a free lane read taken,
-a pass held on by the next group of cones. :class:`PilotTracePart` writes one CSV row per step of a drive — the simulator's ground
-truth (the car's pose, the nearest obstacle in its path and in its lane), the pilot's readings (the in-path estimate,
-its own and the other lane's) and its decisions (the avoiding network's share, pass, hold, mirror, the inward hold, creep, wait, the
-speed cap); ``drivelab agv trace`` drives one scenario run with it.
+Every finding of docs/agv_notebook.md's "What the camera pilot needed" came from such a trace: a pass that never ended, a free
+lane read taken, a pass held on by the next group of cones. :class:`PilotTracePart` writes one CSV row per step of a drive — the
+simulator's ground truth (the car's pose, the nearest obstacle in its path and in its lane), the pilot's readings (the in-path
+estimate, its own and the other lane's) and its decisions (the avoiding network's share, pass, hold, mirror, the inward hold,
+creep, wait, the speed cap); ``drivelab agv trace`` drives one scenario run with it.
 """
 
 from __future__ import annotations

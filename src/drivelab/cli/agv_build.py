@@ -34,7 +34,7 @@ SETTINGS_ADDED = {"perception_bend_tracks": 0}
 
 @dataclass(frozen=True)
 class BuildConfig:
-    """The recipe's sizes; the defaults are the ones measured in docs/agv.md (P4)."""
+    """The recipe's sizes; the defaults are the ones measured in docs/agv_notebook.md (P4)."""
 
     tracks: str = "0-15"  #: recording and DAgger tracks
     perception_tracks: str = "0-9"
@@ -43,7 +43,7 @@ class BuildConfig:
     val_tracks: str = "10-12"  #: the perceptions' threshold is chosen on these (training tracks, not trained on)
     perception_epochs: int = 6
     #: the lane perception's ``--bend-tracks``: obstacles after tight bends too. 10 met the camera warning's target and
-    #: gave the pilot with 0 collisions on both held-out seeds (docs/agv.md, 2026-12-22); 0 until then
+    #: gave the pilot with 0 collisions on both held-out seeds (docs/agv_notebook.md, 2026-12-22); 0 until then
     perception_bend_tracks: int = 10
     #: the perceptions' training time limits (s; None: none, every epoch is trained). 1 500 and 1 800 until 2026-12-22:
     #: limits made the recipe depend on the machine's speed (on a slow day the lane perception stopped at its limit
