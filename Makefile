@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 DEMO_OUT ?= demo_out
 
-EXTRAS := rl,bridge,test,lint,bench
+EXTRAS := rl,bridge,cockpit,test,lint,bench
 
 .PHONY: demo test lint install install-test bench clean
 

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from drivelab._net import is_loopback
 from drivelab.bridge import protocol as p
-from drivelab.bridge.server import is_loopback
 from drivelab.driving.speed import PIController, SpeedLimitController
 from drivelab.types import Controls
 

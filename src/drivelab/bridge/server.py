@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import ipaddress
 import logging
 import math
 import secrets
@@ -44,6 +43,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, ConnectionClosedError
 from websockets.http11 import Request, Response
 
+from drivelab._net import is_loopback
 from drivelab.bridge import protocol as p
 from drivelab.driving.speed import speed_controller
 from drivelab.errors import ConfigError
@@ -86,15 +86,6 @@ class ServerStats:
     pongs: int = 0  #: answers to the server's pings (Socket.IO 5 clients)
     problems: Counter = field(default_factory=Counter)
     latencies_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class _Session:

@@ -11,11 +11,11 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from drivelab.cli import agv, bridge, cloning, data, demo, driving, rl, sim
+from drivelab.cli import agv, bridge, cloning, cockpit, data, demo, driving, rl, sim
 from drivelab.errors import DrivelabError
 
 #: in the order of the pipeline: simulator, data, driving and evaluation, learning, applications
-MODULES = (sim, data, driving, cloning, rl, agv, demo, bridge)
+MODULES = (sim, data, driving, cloning, rl, agv, demo, bridge, cockpit)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +36,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.handler(args) or 0)
     except ModuleNotFoundError as e:  # an optional stage whose extra is not installed
-        extra = {"stable_baselines3": "rl", "websockets": "bridge"}.get((e.name or "").split(".")[0])
+        extra = {"stable_baselines3": "rl", "websockets": "cockpit" if args.command == "cockpit" else "bridge"}.get(
+            (e.name or "").split(".")[0]
+        )
         hint = f"pip install 'drivelab[{extra}]'" if extra else "reinstall drivelab with its extras (make install-test)"
         print(f"drivelab {args.command}: error: this needs the Python package {e.name!r}, which is not installed: {hint}", file=sys.stderr)
         return 2

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
-from drivelab.cli.common import add_pilot_options, add_world_args, sim_config_from_args, track_range
+from drivelab.cli.common import add_pilot_options, add_world_args, log_to_stderr, sim_config_from_args, track_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -67,34 +64,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(handler=cmd_connect)
 
 
-class _Stderr(logging.StreamHandler):
-    """Writes to whatever sys.stderr is when a record comes (the server logs from its own thread)."""
-
-    @property
-    def stream(self):  # noqa: ANN201
-        return sys.stderr
-
-    @stream.setter
-    def stream(self, value: object) -> None:
-        pass
-
-
-@contextmanager
-def _log_to_stderr() -> Iterator[None]:
-    """The bridge's one-line problem reports on stderr while the command runs (and only then: main may run in-process)."""
-    logger = logging.getLogger("drivelab.bridge")
-    handler = _Stderr()
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%H:%M:%S"))
-    level = logger.level
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    try:
-        yield
-    finally:
-        logger.removeHandler(handler)
-        logger.setLevel(level)
-
-
 def _require_websockets(command: str) -> None:
     import importlib.util
 
@@ -106,7 +75,7 @@ def _require_websockets(command: str) -> None:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     _require_websockets("serve")
-    with _log_to_stderr():
+    with log_to_stderr("drivelab.bridge"):
         return _serve(args)
 
 
@@ -168,7 +137,7 @@ def cmd_connect(args: argparse.Namespace) -> int:
     _require_websockets("connect")
     cfg = sim_config_from_args(args)
     pilot = RemotePilot(args.host, args.port, timeout_s=args.timeout)
-    with _log_to_stderr():
+    with log_to_stderr("drivelab.bridge"):
         results = connect_drive(
             pilot,
             args.track,

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import logging
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -50,10 +54,12 @@ def training_fields(args: argparse.Namespace) -> dict[str, object]:
     return {name: getattr(args, name) for name in TRAINING_ARGS}
 
 
-def add_world_args(p: argparse.ArgumentParser) -> None:
+def add_world_args(p: argparse.ArgumentParser, random_obstacles: bool = True, layouts: bool = True) -> None:
+    """The world's options; ``random_obstacles``, ``layouts``: also --obstacles N and --layout (commands that take any world)."""
     g = p.add_argument_group("world and scenario")
     g.add_argument("--no-scenery", action="store_true", help="no trees, lamps, parked cars or walls")
-    g.add_argument("--obstacles", type=int, default=0, help="cones, boxes and stopped cars at random places in the lane (default 0)")
+    if random_obstacles:
+        g.add_argument("--obstacles", type=int, default=0, help="cones, boxes and stopped cars at random places in the lane (default 0)")
     g.add_argument("--scenario-seed", type=int, default=0, help="seed of the obstacles' placement (with the track seed)")
     g.add_argument(
         "--scenario",
@@ -65,7 +71,8 @@ def add_world_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--shadows", action="store_true", help="objects cast long shadows across the road")
     g.add_argument("--vary-lighting", action="store_true", help="seeded random brightness and sun direction")
     g.add_argument("--vary-palette", action="store_true", help="seeded random road, grass and sky colours")
-    g.add_argument("--layout", choices=("two_way", "single"), default="two_way", help="two-way road (default) or one wide lane")
+    if layouts:
+        g.add_argument("--layout", choices=("two_way", "single"), default="two_way", help="two-way road (default) or one wide lane")
 
 
 def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -93,3 +100,31 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
 def add_pilot_options(p: argparse.ArgumentParser, speed_help: str = "set speed in mph (default 9, as drive.py)") -> None:
     p.add_argument("--speed", type=float, default=9.0, help=speed_help)
     p.add_argument("--backend", choices=("auto", "onnx", "torch"), default="auto", help="inference engine of model pilots")
+
+
+class _Stderr(logging.StreamHandler):
+    """Writes to whatever sys.stderr is when a record comes (servers log from their own threads)."""
+
+    @property
+    def stream(self):  # noqa: ANN201
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: object) -> None:
+        pass
+
+
+@contextmanager
+def log_to_stderr(logger_name: str) -> Iterator[None]:
+    """A server's one-line reports on stderr while the command runs (and only then: main may run in-process)."""
+    logger = logging.getLogger(logger_name)
+    handler = _Stderr()
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%H:%M:%S"))
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -131,11 +131,167 @@ def _cameras_needed(pilot: Pilot, parts: list[Part] | tuple[Part, ...], index: i
     return names
 
 
-def _stalled(sim: Simulator, gt: GroundTruth, progress_m: np.ndarray, n: int, window: int, rule: InterventionRule) -> bool:
-    """Too little progress over the last ``window`` steps, with nothing in the way that the car should wait for."""
-    if progress_m[n] - progress_m[n - window] >= rule.stall_progress_m:
-        return False
-    return nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle, max_distance_m=rule.stall_blocked_m) is None
+class DriveLoop:
+    """One drive in progress, a step at a time: :func:`drive` runs it to the end, an interactive application (the
+    cockpit) steps it in real time and may change its parts, or the pilot's mind, between steps.
+
+    :attr:`observation` is always the next step's: the frames of the car's current state, rendered when first asked
+    for (by the next step, or by a viewer right after this one: what it shows then already shows the step's controls).
+    """
+
+    def __init__(
+        self,
+        sim: Simulator,
+        pilot: Pilot,
+        parts: list[Part] | tuple[Part, ...] = (),
+        intervention: InterventionRule | None = None,
+        start_s_m: float = 0.0,
+        scenario: Scenario | ScenarioConfig | None = None,
+    ) -> None:
+        check_rig = getattr(pilot, "check_rig", None)  # pilots trained on one camera refuse another
+        if check_rig is not None:
+            check_rig({name: cam.config for name, cam in sim.cameras.items()})
+        self.sim, self.pilot, self.intervention = sim, pilot, intervention
+        self.gt = sim.reset(s_m=start_s_m, scenario=scenario)
+        pilot.reset()
+        self.parts: list[Part] = list(parts)
+        for part in self.parts:
+            part.start(sim)
+        self.index = 0  #: steps driven
+        self.lap_times_s: list[float] = []
+        self.off_road_steps = self.collision_steps = self.interventions = self.stalls = 0
+        self.intervention_xy: list[tuple[float, float]] = []
+        self._xy: list[tuple[float, float]] = []
+        self._offsets_m: list[float] = []
+        self._speeds_mps: list[float] = []
+        self._progress_m: list[float] = []
+        self._last_stall = 0  # a stall window starts after the last stall intervention (or the rule's start)
+        self._observation: Observation | None = None
+
+    @property
+    def observation(self) -> Observation:
+        """The next step's observation, with a frame of every camera the pilot and the parts need now (a part that joined
+        or a pilot that changed since it was rendered gets its cameras added, the others are not rendered again)."""
+        needed = _cameras_needed(self.pilot, self.parts, self.index, self.gt.time_s)
+        obs = self._observation
+        if obs is None:
+            obs = self._observe(needed)
+        elif missing := [c for c in needed if c not in obs.frames]:
+            obs = replace(obs, frames={**obs.frames, **self.sim.render(missing)})
+        self._observation = obs
+        return obs
+
+    def place_on_lane_center(self) -> GroundTruth:
+        """Put the car back on its lane center (the cockpit's reset); not counted as an intervention."""
+        self.gt = self.sim.place_on_lane_center()
+        self._observation = None
+        return self.gt
+
+    def _observe(self, cameras: list[str]) -> Observation:
+        sim, gt = self.sim, self.gt
+        return Observation(
+            frames=sim.render(cameras),
+            speed_mps=gt.speed_mps,
+            time_s=gt.time_s,
+            dt_s=sim.config.dt_s,
+            ground_truth=gt,
+            track=sim.track,
+            scenario=sim.scenario,
+            vehicle=sim.config.vehicle,
+        )
+
+    def set_intervention(self, rule: InterventionRule | None) -> None:
+        """From the next step on, the safety driver follows ``rule`` (None: nobody intervenes); a stall window starts now."""
+        self.intervention, self._last_stall = rule, self.index
+
+    @property
+    def _stall_steps(self) -> int:
+        rule = self.intervention
+        return round(rule.stall_s / self.sim.config.dt_s) if rule is not None and rule.stall_s else 0
+
+    def _stalled(self, window: int) -> bool:
+        """Too little progress over the last ``window`` steps, with nothing in the way that the car should wait for."""
+        n, rule = self.index, self.intervention
+        assert rule is not None
+        if self._progress_m[n] - self._progress_m[n - window] >= rule.stall_progress_m:
+            return False
+        return (
+            nearest_in_path(self.sim.track, self.sim.scenario, self.gt, self.sim.config.vehicle, max_distance_m=rule.stall_blocked_m)
+            is None
+        )
+
+    def add_part(self, part: Part) -> None:
+        """A part that joins the drive now (it sees the steps from the next one on, with the cameras it asks for)."""
+        part.start(self.sim)
+        self.parts.append(part)
+
+    def remove_part(self, part: Part) -> None:
+        self.parts.remove(part)
+        part.close()
+
+    def step(self) -> Step:
+        """The pilot acts on :attr:`observation`, the parts see it, the safety driver steps in if the rule says so, and
+        the car moves (the next observation is rendered when it is asked for)."""
+        sim, gt, obs, rule = self.sim, self.gt, self.observation, self.intervention
+        controls = self.pilot.act(obs)
+        n = self.index
+        hit = rule is not None and rule.triggered(gt)
+        self._progress_m.append(gt.progress_m)
+        window = self._stall_steps
+        if not hit and window and n - self._last_stall >= window and self._stalled(window):
+            hit = True
+            self.stalls += 1
+            self._last_stall = n
+        step = Step(n, sim, obs, controls, getattr(self.pilot, "last_label", None), hit)
+        for part in self.parts:
+            part.on_step(step)
+        self._xy.append((gt.x_m, gt.y_m))
+        self._offsets_m.append(gt.lateral_offset_m)
+        self._speeds_mps.append(gt.speed_mps)
+        self.index += 1
+        if hit:
+            self.interventions += 1
+            self.intervention_xy.append((gt.x_m, gt.y_m))
+            sim.place_on_lane_center()
+        prev_lap = gt.lap
+        self.gt = gt = sim.step(controls.throttle, controls.steering, controls.brake)
+        self.off_road_steps += gt.off_road
+        self.collision_steps += gt.collision
+        if gt.lap > prev_lap:
+            self.lap_times_s.append(gt.time_s - sum(self.lap_times_s))
+        self._observation = None
+        return step
+
+    def close(self) -> None:
+        """Closes every part (the video's file, ...); the drive's figures stay readable."""
+        for part in self.parts:
+            part.close()
+
+    def result(self) -> DriveResult:
+        n, dt, rule = self.index, self.sim.config.dt_s, self.intervention
+        off = np.array(self._offsets_m, np.float32).astype(np.float64)
+        speeds = np.array(self._speeds_mps, np.float32)
+        return DriveResult(
+            track=self.sim.track_seed,
+            pilot=self.pilot.name,
+            steps=n,
+            elapsed_s=n * dt,
+            laps_completed=self.gt.lap,
+            lap_times_s=list(self.lap_times_s),
+            mean_abs_offset_m=float(np.abs(off).mean()) if n else 0.0,
+            max_abs_offset_m=float(np.abs(off).max()) if n else 0.0,
+            rmse_offset_m=float(np.sqrt((off**2).mean())) if n else 0.0,
+            mean_speed_mph=float(speeds.mean() / MPH_TO_MPS) if n else 0.0,
+            off_road_steps=int(self.off_road_steps),
+            collision_steps=int(self.collision_steps),
+            interventions=self.interventions,
+            scenario=self.sim.scenario.name,
+            stalls=self.stalls,
+            penalty_s=rule.penalty_s if rule else 6.0,
+            trajectory_xy=np.array(self._xy, np.float32).reshape(-1, 2),
+            offsets_m=off.astype(np.float32),
+            intervention_xy=list(self.intervention_xy),
+        )
 
 
 def drive(
@@ -166,25 +322,9 @@ def drive(
         raise ValueError(f"laps must be >= 1, got {laps}")
     if max_seconds is None:
         max_seconds = laps * tr.length_m / 2.0 + 30.0  # a car slower than 2 m/s on average is stuck
-    check_rig = getattr(pilot, "check_rig", None)  # pilots trained on one camera refuse another
-    if check_rig is not None:
-        check_rig({name: cam.config for name, cam in sim.cameras.items()})
-    gt = sim.reset(s_m=start_s_m, scenario=scenario)
-    pilot.reset()
-    for part in parts:
-        part.start(sim)
-    dt = sim.config.dt_s
-    max_steps = int(math.ceil(max_seconds / dt))
-    xy = np.zeros((max_steps, 2), np.float32)
-    offsets = np.zeros(max_steps, np.float32)
-    speeds = np.zeros(max_steps, np.float32)
-    progress_m = np.zeros(max_steps, np.float64)
-    stall_steps = round(intervention.stall_s / dt) if intervention is not None and intervention.stall_s else 0
-    last_stall = 0  # a stall window starts after the last stall intervention
-    lap_times: list[float] = []
-    off_road = collision_steps = interventions = stalls = 0
-    intervention_xy: list[tuple[float, float]] = []
+    max_steps = int(math.ceil(max_seconds / sim.config.dt_s))
     by_time = laps >= 1 << 30
+    loop = DriveLoop(sim, pilot, parts, intervention, start_s_m, scenario)
     bar = tqdm(
         total=round(max_seconds) if by_time else round(laps * tr.length_m),
         unit="s" if by_time else "m",
@@ -193,69 +333,12 @@ def drive(
         leave=False,
         mininterval=0.2 if sys.stderr.isatty() else 10.0,
     )
-    n = 0
     try:
-        while n < max_steps and gt.lap < laps and (until_progress_m is None or gt.progress_m < until_progress_m):
-            frames = sim.render(_cameras_needed(pilot, parts, n, gt.time_s))
-            obs = Observation(
-                frames=frames,
-                speed_mps=gt.speed_mps,
-                time_s=gt.time_s,
-                dt_s=dt,
-                ground_truth=gt,
-                track=tr,
-                scenario=sim.scenario,
-                vehicle=sim.config.vehicle,
-            )
-            controls = pilot.act(obs)
-            hit = intervention is not None and intervention.triggered(gt)
-            progress_m[n] = gt.progress_m
-            if not hit and stall_steps and n - last_stall >= stall_steps and _stalled(sim, gt, progress_m, n, stall_steps, intervention):
-                hit = True
-                stalls += 1
-                last_stall = n
-            step = Step(n, sim, obs, controls, getattr(pilot, "last_label", None), hit)
-            for part in parts:
-                part.on_step(step)
-            xy[n] = gt.x_m, gt.y_m
-            offsets[n] = gt.lateral_offset_m
-            speeds[n] = gt.speed_mps
-            n += 1
-            if hit:
-                interventions += 1
-                intervention_xy.append((gt.x_m, gt.y_m))
-                sim.place_on_lane_center()
-            prev_lap = gt.lap
-            gt = sim.step(controls.throttle, controls.steering, controls.brake)
-            off_road += gt.off_road
-            collision_steps += gt.collision
-            if gt.lap > prev_lap:
-                lap_times.append(gt.time_s - (sum(lap_times)))
-            done = gt.time_s if by_time else min(gt.progress_m, laps * tr.length_m)
+        while loop.index < max_steps and loop.gt.lap < laps and (until_progress_m is None or loop.gt.progress_m < until_progress_m):
+            loop.step()
+            done = loop.gt.time_s if by_time else min(loop.gt.progress_m, laps * tr.length_m)
             bar.update(max(0, round(done) - bar.n))
     finally:
         bar.close()
-        for part in parts:
-            part.close()
-    off = offsets[:n].astype(np.float64)
-    return DriveResult(
-        track=sim.track_seed,
-        pilot=pilot.name,
-        steps=n,
-        elapsed_s=n * dt,
-        laps_completed=gt.lap,
-        lap_times_s=lap_times,
-        mean_abs_offset_m=float(np.abs(off).mean()) if n else 0.0,
-        max_abs_offset_m=float(np.abs(off).max()) if n else 0.0,
-        rmse_offset_m=float(np.sqrt((off**2).mean())) if n else 0.0,
-        mean_speed_mph=float(speeds[:n].mean() / MPH_TO_MPS) if n else 0.0,
-        off_road_steps=int(off_road),
-        collision_steps=int(collision_steps),
-        interventions=interventions,
-        scenario=sim.scenario.name,
-        stalls=stalls,
-        penalty_s=intervention.penalty_s if intervention else 6.0,
-        trajectory_xy=xy[:n].copy(),
-        offsets_m=off.astype(np.float32),
-        intervention_xy=intervention_xy,
-    )
+        loop.close()
+    return loop.result()

@@ -1,0 +1,359 @@
+"""``drivelab cockpit``'s server: the page over HTTP, the session over one websocket per tab, in real time.
+
+The simulation runs on its own thread at the simulator's rate (30 steps per simulated second, one
+per real 1/30 s), whatever the browsers do: each tick applies the commands that came in, steps
+the session once, renders the views the viewers show, encodes each once as JPEG and hands every
+viewer the newest frame. A viewer that cannot keep up skips frames instead of queueing them, so
+it never slows the car or the other viewers. The asyncio event loop only moves bytes.
+
+The first tab to connect drives; the others watch (their commands are ignored, except which views
+they show) until the driving tab goes, when the longest-watching one drives. When the driving tab
+goes, the recording is finished and the person's hands let go; with nobody connected the clock
+stops. Malformed messages are logged once per kind and connection and ignored, never fatal. It
+binds to 127.0.0.1 unless told otherwise, and refuses websockets opened by pages of other origins.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import itertools
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from importlib import resources
+from urllib.parse import urlsplit
+
+import cv2
+import numpy as np
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from drivelab._net import is_loopback
+from drivelab.cockpit import protocol as p
+from drivelab.cockpit.manual import NEUTRAL
+from drivelab.cockpit.session import CockpitSession
+from drivelab.errors import ConfigError
+
+log = logging.getLogger("drivelab.cockpit")
+
+STATIC = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/cockpit.js": ("cockpit.js", "text/javascript"),
+    "/cockpit.css": ("cockpit.css", "text/css"),
+}
+
+
+@dataclass
+class ServerStats:
+    ticks: int = 0
+    late_ticks: int = 0  #: ticks that started more than a step late (the machine could not keep up)
+    frames_sent: int = 0
+    tick_s: deque = field(default_factory=lambda: deque(maxlen=3000))  #: the work of the last ticks (s), sleep excluded
+    problems: Counter = field(default_factory=Counter)
+
+
+class _Viewer:
+    """One tab: its role, the views it shows, the newest frame waiting for it and the texts it must get."""
+
+    def __init__(self, number: int, ws: ServerConnection) -> None:
+        self.number, self.ws = number, ws
+        self.peer = "{}:{}".format(*ws.remote_address[:2]) if ws.remote_address else "?"
+        self.views: tuple[str, ...] = ("center", "topdown")
+        self.frame: bytes | None = None
+        self.texts: deque[str] = deque()
+        self.wake = asyncio.Event()
+        self.problems: Counter = Counter()
+
+    def problem(self, kind: str, message: str, stats: ServerStats) -> None:
+        if not self.problems[kind]:
+            log.warning("viewer %d (%s): %s; ignored", self.number, self.peer, message)
+        self.problems[kind] += 1
+        stats.problems[kind] += 1
+
+
+class CockpitServer:
+    """Serves ``session`` to browsers. ``start()`` runs it on background threads (tests, benchmarks); ``run()`` blocks."""
+
+    def __init__(self, session: CockpitSession, host: str = "127.0.0.1", port: int = 8000, jpeg_quality: int = 80) -> None:
+        if not 0 <= port <= 65535:
+            raise ConfigError(f"port must be in [0, 65535], got {port}")
+        if not 1 <= jpeg_quality <= 100:
+            raise ConfigError(f"jpeg_quality must be in [1, 100], got {jpeg_quality}")
+        self.session, self.host, self.port, self.jpeg_quality = session, host, port, jpeg_quality
+        self.stats = ServerStats()
+        self._viewers: dict[int, _Viewer] = {}  # by number, in the order they came
+        self._driver: int | None = None
+        self._numbers = itertools.count(1)
+        self._commands: queue.Queue[tuple[int, p.Command]] = queue.Queue()
+        self._lock = threading.Lock()  # the viewers' table, shared by the event loop and the simulation thread
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._halt = threading.Event()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._threads: list[threading.Thread] = []
+        self.on_listening: Callable[[], None] | None = None  #: called once the socket is bound (``port`` is then known)
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{host}:{self.port}/"
+
+    # --- running ----------------------------------------------------------------------------------
+    def run(self) -> None:
+        """Serve until Ctrl-C or SIGTERM; the recording is finished either way."""
+        try:
+            asyncio.run(self._main(handle_signals=True))
+        except KeyboardInterrupt:
+            pass
+
+    def start(self, timeout_s: float = 20.0) -> CockpitServer:
+        """Serve on background threads; returns once listening (``port`` then holds the bound port, also for port 0)."""
+        t = threading.Thread(target=lambda: asyncio.run(self._main()), name="drivelab-cockpit", daemon=True)
+        self._threads.append(t)
+        t.start()
+        if not self._ready.wait(timeout_s) or self._error is not None:
+            raise RuntimeError(f"the cockpit did not start on {self.host}:{self.port}") from self._error
+        return self
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        if self._loop is not None and self._stop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop has already ended
+                self._loop.call_soon_threadsafe(self._stop.set)
+        for t in self._threads:
+            t.join(timeout_s)
+
+    def __enter__(self) -> CockpitServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    async def _main(self, handle_signals: bool = False) -> None:
+        self._loop, self._stop = asyncio.get_running_loop(), asyncio.Event()
+        if handle_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    self._loop.add_signal_handler(sig, self._stop.set)
+        if not is_loopback(self.host):
+            log.warning("binding to %s, not loopback: anyone who can reach this port can drive the car and record", self.host)
+        sim_thread = threading.Thread(target=self._simulate, name="drivelab-cockpit-sim", daemon=True)
+        try:
+            async with serve(
+                self._handle,
+                self.host,
+                self.port,
+                max_size=p.MAX_MESSAGE_BYTES,
+                compression=None,  # JPEGs do not compress, and deflate would cost latency
+                process_request=self._http,
+                server_header="drivelab-cockpit",
+            ) as server:
+                self.port = server.sockets[0].getsockname()[1]
+                sim_thread.start()
+                self._ready.set()
+                if self.on_listening is not None:
+                    self.on_listening()
+                await self._stop.wait()
+        except BaseException as e:
+            self._error = e
+            self._ready.set()
+            raise
+        finally:
+            self._halt.set()
+            if sim_thread.is_alive():
+                await asyncio.to_thread(sim_thread.join, 10.0)
+            self.session.close()  # the log complete, whatever ended the server
+
+    # --- HTTP: the page ------------------------------------------------------------------------
+    def _http(self, connection: ServerConnection, request: Request) -> Response | None:
+        path = urlsplit(request.path).path
+        if path == "/ws":
+            origin = request.headers.get("Origin")
+            if origin is not None and urlsplit(origin).netloc != request.headers.get("Host"):
+                log.warning("refused a websocket from a page of another origin (%s)", origin)
+                return connection.respond(HTTPStatus.FORBIDDEN, "drivelab cockpit: only its own page may connect\n")
+            return None  # the websocket handshake goes on
+        if path not in STATIC:
+            return connection.respond(HTTPStatus.NOT_FOUND, f"drivelab cockpit: no page {path}\n")
+        name, kind = STATIC[path]
+        body = (resources.files("drivelab.cockpit") / "static" / name).read_bytes()
+        headers = Headers([("Content-Type", kind), ("Content-Length", str(len(body))), ("Cache-Control", "no-store")])
+        return Response(HTTPStatus.OK, "OK", headers, body)
+
+    # --- websockets: one tab ------------------------------------------------------------------
+    async def _handle(self, ws: ServerConnection) -> None:
+        v = _Viewer(next(self._numbers), ws)
+        with self._lock:
+            self._viewers[v.number] = v
+            if self._driver is None:
+                self._driver = v.number
+        log.info("viewer %d (%s) connected, %s", v.number, v.peer, "driving" if self._driver == v.number else "watching")
+        self._commands.put((v.number, _Joined()))
+        sender = asyncio.create_task(self._send_loop(v))
+        try:
+            async for message in ws:
+                self._on_message(v, message)
+        except ConnectionClosed:
+            pass
+        finally:
+            sender.cancel()
+            self._commands.put((v.number, _Left()))
+            log.info("viewer %d (%s) left", v.number, v.peer)
+
+    def _on_message(self, v: _Viewer, message: str | bytes) -> None:
+        try:
+            command = p.parse_command(message)
+        except p.MessageError as e:
+            v.problem(e.kind, str(e), self.stats)
+            return
+        if not isinstance(command, p.View) and v.number != self._driver:
+            v.problem("watcher", f"a {type(command).__name__} from a watching tab (only the driving tab controls the car)", self.stats)
+            return
+        self._commands.put((v.number, command))
+
+    async def _send_loop(self, v: _Viewer) -> None:
+        try:
+            while True:
+                await v.wake.wait()
+                v.wake.clear()
+                while v.texts:
+                    await v.ws.send(v.texts.popleft())
+                if v.frame is not None:
+                    frame, v.frame = v.frame, None
+                    await v.ws.send(frame)
+                    self.stats.frames_sent += 1
+        except ConnectionClosed:
+            pass
+
+    def _deliver(self, frames: dict[int, bytes], texts: dict[int, list[str]]) -> None:
+        """On the event loop: the newest frame replaces an unsent one; texts queue."""
+        for number, viewer in list(self._viewers.items()):
+            frame, extra = frames.get(number), texts.get(number, ())
+            if frame is not None:
+                viewer.frame = frame
+            viewer.texts.extend(extra)
+            if frame is not None or extra:
+                viewer.wake.set()
+
+    # --- the simulation thread ----------------------------------------------------------------
+    def _simulate(self) -> None:
+        s = self.session
+        dt = s.sim.config.dt_s
+        next_t = time.perf_counter()
+        world_version = None
+        while not self._halt.is_set():
+            t0 = time.perf_counter()
+            texts: dict[int, list[str]] = {}
+            changed = self._apply_commands(texts)
+            absent = not self._viewers
+            step = None if absent else s.tick()
+            if s.world_version != world_version:
+                world_version = s.world_version
+                hello = self._hello()
+                for number in self._viewers:
+                    texts.setdefault(number, []).append(hello)
+                changed = True
+            for notice in s.notices:
+                for number in self._viewers:
+                    texts.setdefault(number, []).append(_json({"type": "notice", "message": notice}))
+            s.notices.clear()
+            frames = self._encode_frames() if (step is not None or changed) and self._viewers else {}
+            if (frames or texts) and self._loop is not None:
+                with contextlib.suppress(RuntimeError):  # the event loop closed: the server is stopping
+                    self._loop.call_soon_threadsafe(self._deliver, frames, texts)
+            self.stats.ticks += 1
+            now = time.perf_counter()
+            self.stats.tick_s.append(now - t0)
+            next_t += dt
+            if now - next_t > dt:
+                self.stats.late_ticks += 1
+                if now - next_t > 0.25:  # far behind (a track being built): start the clock again, do not rush
+                    next_t = now
+            wait = next_t - time.perf_counter()
+            if wait > 0:
+                self._halt.wait(wait)
+
+    def _apply_commands(self, texts: dict[int, list[str]]) -> bool:
+        """The commands that came in since the last tick, in order; True when the views or the roles changed."""
+        s, changed = self.session, False
+        while True:
+            try:
+                number, command = self._commands.get_nowait()
+            except queue.Empty:
+                return changed
+            if isinstance(command, _Joined):
+                texts.setdefault(number, []).append(self._hello(number))
+                changed = True
+            elif isinstance(command, _Left):
+                changed = True
+                with self._lock:
+                    self._viewers.pop(number, None)
+                    if self._driver == number:
+                        self._driver = next(iter(self._viewers), None)
+                        s.stop_recording()  # the driving tab went: its log is complete
+                        s.manual.input = NEUTRAL
+                        if self._driver is not None:
+                            log.info("viewer %d drives now", self._driver)
+                            texts.setdefault(self._driver, []).append(self._hello(self._driver))
+            elif isinstance(command, p.View):
+                viewer = self._viewers.get(number)
+                known = set(s.cameras) | {"topdown"}
+                if viewer is not None:
+                    viewer.views = tuple(c for c in command.cameras if c in known)
+                changed = True
+            else:
+                s.handle(command)
+                changed = True
+            if changed:
+                s.set_views(sorted({c for viewer in self._viewers.values() for c in viewer.views}))
+
+    def _hello(self, number: int | None = None) -> str:
+        s = self.session
+        ok, png = cv2.imencode(".png", cv2.cvtColor(s.minimap, cv2.COLOR_RGB2BGR))
+        msg = {"type": "hello", **s.hello(), "map_png": base64.b64encode(png.tobytes()).decode() if ok else None}
+        if number is not None:
+            msg["role"] = "driver" if number == self._driver else "watcher"
+            msg["viewer"] = number
+        return _json(msg)
+
+    def _encode_frames(self) -> dict[int, bytes]:
+        """Each view encoded once; one message per viewer with the views it shows and the telemetry."""
+        s = self.session
+        views = s.frames()
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
+        jpegs = {}
+        for name, rgb in views.items():
+            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), params)
+            if ok:
+                jpegs[name] = buf.tobytes()
+        header = {"type": "frame", "telemetry": s.telemetry(), "ack": s.ack, "sent_at": time.time()}
+        out, by_views = {}, {}
+        for number, viewer in list(self._viewers.items()):
+            key = viewer.views
+            if key not in by_views:
+                by_views[key] = p.encode_frame(header, {n: jpegs[n] for n in key if n in jpegs})
+            out[number] = by_views[key]
+        return out
+
+
+class _Joined:
+    """A tab connected (queued to the simulation thread, which owns the session)."""
+
+
+class _Left:
+    """A tab went."""
+
+
+def _json(msg: dict) -> str:
+    return json.dumps(msg, separators=(",", ":"))
