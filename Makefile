@@ -9,7 +9,7 @@ DEMO_OUT ?= demo_out
 
 EXTRAS := rl,bridge,cockpit,test,lint,bench
 
-.PHONY: demo test lint install install-test bench clean
+.PHONY: demo test lint install install-test browser bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -26,10 +26,20 @@ $(VENV)/.installed-test: $(BIN)/python pyproject.toml
 install: $(VENV)/.installed
 install-test: $(VENV)/.installed-test
 
+# the cockpit's tests drive a real browser: Chromium and its driver from the system's packages
+browser:
+	@if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver; \
+	  else \
+	    echo "Chromium is missing: sudo apt-get install chromium chromium-driver (the browser tests are skipped without it)"; \
+	  fi; \
+	fi
+
 demo: $(VENV)/.installed
 	$(BIN)/drivelab demo --out $(DEMO_OUT)
 
-test: $(VENV)/.installed-test
+test: $(VENV)/.installed-test browser
 	$(BIN)/python -m pytest -q
 
 lint: $(VENV)/.installed-test
