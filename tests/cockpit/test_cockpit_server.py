@@ -119,7 +119,8 @@ def test_killing_the_server_leaves_a_valid_log(tmp_path):
     rows = []
     for sig in (signal.SIGTERM, signal.SIGKILL):
         cmd = [sys.executable, "-m", "drivelab", "cockpit", "--port", "0", "--track", "4", "--no-scenery", "--record", str(rec)]
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
         try:
             line = proc.stdout.readline()
             port = int(line.split("http://127.0.0.1:")[1].split("/")[0])
