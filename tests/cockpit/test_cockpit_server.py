@@ -35,6 +35,7 @@ def next_frame(ws: ClientConnection) -> tuple[dict, dict[str, bytes]]:
     while True:
         m = ws.recv(timeout=10)
         if isinstance(m, bytes):
+            ws.send('{"type": "drawn"}')  # as the page does: the next frame comes once this one is drawn
             return decode_frame(m)
 
 

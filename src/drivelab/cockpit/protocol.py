@@ -14,12 +14,18 @@ others count only from the tab that drives.
 ``world``   ``track`` (int >= 0), ``scenario`` (a scenario name or ``none``), ``scenario_seed``
             (int >= 0), ``scenery``, ``shadows``, ``vary_lighting``, ``vary_palette`` (bools)
 ``view``    ``cameras``: the camera names this viewer shows (a subset of the hello's ``cameras``)
+``drawn``   the last frame received is on the screen (flow control, below)
 ==========  ==================================================================================
 
 Server → page: JSON text for ``hello`` (role, choices, the track map) and ``notice`` (a problem to
 show); one binary message per simulator step — a 4-byte little-endian length, a JSON header
 (``telemetry``, ``ack``, the image names and sizes), then the JPEG images back to back — so a frame
 and the telemetry it shows arrive together, as one message.
+
+Flow control: at most :data:`FRAMES_IN_FLIGHT` frames are on their way to a viewer that has not
+said ``drawn`` for them; newer steps replace the frame waiting to go. A tab that decodes slower
+than the simulator steps thus shows fewer, fresh frames, never a growing queue of old ones (with
+no such limit the browser's socket buffers held a third of a second of frames on a loaded machine).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from drivelab.cockpit.manual import ManualInput
 from drivelab.cockpit.modes import Event
 
 MAX_MESSAGE_BYTES = 64 * 1024  #: a command is a few hundred bytes; anything larger closes the connection (1009)
+FRAMES_IN_FLIGHT = 2  #: frames sent to a viewer and not yet drawn: one on the screen's way, one on the wire
 
 
 class MessageError(ValueError):
@@ -90,7 +97,12 @@ class View:
     cameras: tuple[str, ...]
 
 
-Command = SetInput | ModeEvent | Pause | ResetToLane | Record | ChoosePilot | ChooseWorld | View
+@dataclass(frozen=True)
+class Drawn:
+    pass
+
+
+Command = SetInput | ModeEvent | Pause | ResetToLane | Record | ChoosePilot | ChooseWorld | View | Drawn
 
 
 def _field(msg: dict, name: str, kinds: type | tuple[type, ...], what: str, default: object = ...) -> object:
@@ -175,6 +187,7 @@ _PARSERS = {
     "pilot": lambda m: ChoosePilot(str(_field(m, "name", str, "a pilot's name"))),
     "world": _world,
     "view": _view,
+    "drawn": lambda m: Drawn(),
 }
 
 

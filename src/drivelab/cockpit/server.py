@@ -3,8 +3,9 @@
 The simulation runs on its own thread at the simulator's rate (30 steps per simulated second, one
 per real 1/30 s), whatever the browsers do: each tick applies the commands that came in, steps
 the session once, renders the views the viewers show, encodes each once as JPEG and hands every
-viewer the newest frame. A viewer that cannot keep up skips frames instead of queueing them, so
-it never slows the car or the other viewers. The asyncio event loop only moves bytes.
+viewer the newest frame. A viewer that cannot keep up skips frames instead of queueing them (it
+says which it has drawn: :data:`~drivelab.cockpit.protocol.FRAMES_IN_FLIGHT`), so it never slows
+the car or the other viewers, and what it shows is never old. The asyncio event loop only moves bytes.
 
 The first tab to connect drives; the others watch (their commands are ignored, except which views
 they show) until the driving tab goes, when the longest-watching one drives. When the driving tab
@@ -70,7 +71,8 @@ class _Viewer:
         self.number, self.ws = number, ws
         self.peer = "{}:{}".format(*ws.remote_address[:2]) if ws.remote_address else "?"
         self.views: tuple[str, ...] = ("center", "topdown")
-        self.frame: bytes | None = None
+        self.frame: bytes | None = None  # the newest step not yet sent
+        self.in_flight = 0  # frames sent and not yet drawn (the page says ``drawn``)
         self.texts: deque[str] = deque()
         self.wake = asyncio.Event()
         self.problems: Counter = Counter()
@@ -217,6 +219,10 @@ class CockpitServer:
         except p.MessageError as e:
             v.problem(e.kind, str(e), self.stats)
             return
+        if isinstance(command, p.Drawn):
+            v.in_flight = max(0, v.in_flight - 1)
+            v.wake.set()
+            return
         if not isinstance(command, p.View) and v.number != self._driver:
             v.problem("watcher", f"a {type(command).__name__} from a watching tab (only the driving tab controls the car)", self.stats)
             return
@@ -229,8 +235,9 @@ class CockpitServer:
                 v.wake.clear()
                 while v.texts:
                     await v.ws.send(v.texts.popleft())
-                if v.frame is not None:
+                if v.frame is not None and v.in_flight < p.FRAMES_IN_FLIGHT:
                     frame, v.frame = v.frame, None
+                    v.in_flight += 1
                     await v.ws.send(frame)
                     self.stats.frames_sent += 1
         except ConnectionClosed:

@@ -218,6 +218,7 @@ async function onFrame(buffer) {
   }
   showTelemetry(header.telemetry);
   await Promise.all(draws);
+  send({ type: "drawn" }); // the server sends the next frame only to a page that keeps up
   const now = performance.now();
   for (const [s, t0] of pressedAt) {
     if (s <= header.ack) { cockpit.latencies_ms.push(now - t0); pressedAt.delete(s); }

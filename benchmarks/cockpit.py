@@ -1,0 +1,160 @@
+"""The cockpit as a person uses it: a real Chromium tab on ``drivelab cockpit``, recording with three cameras.
+
+Starts ``drivelab cockpit`` as its own process (so that its CPU is its own), opens the page in
+headless Chromium (Debian's chromium and chromedriver, driven by Selenium), starts recording from
+the page, then measures:
+
+- the stream: frames drawn by the page per second with the three 320x160 cameras and the top-down
+  view, while recording (target >= 30 frames/s: every simulator step);
+- key press to frame: from the page's keydown event to the first frame drawn whose telemetry
+  acknowledges that key's input, over ``--presses`` presses (target median <= 50 ms);
+- CPU per viewer: the server's CPU time per wall second with 0, 1, 2 and 4 more viewers (websocket
+  clients that receive every frame as a tab does), and the slope.
+
+    python benchmarks/cockpit.py [--seconds 10] [--presses 40] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of a process, from /proc (Linux)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def start_server(record_dir: str) -> tuple[subprocess.Popen, int]:
+    cmd = [sys.executable, "-m", "drivelab", "cockpit", "--port", "0", "--track", "3", "--record", record_dir]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    line = proc.stdout.readline()
+    if "http://127.0.0.1:" not in line:
+        proc.kill()
+        raise SystemExit(f"drivelab cockpit did not start: {line!r}")
+    return proc, int(line.split("http://127.0.0.1:")[1].split("/")[0])
+
+
+def open_browser():
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = "/usr/bin/chromium"
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run"):
+        options.add_argument(arg)
+    for arg in ("--disable-background-networking", "--disable-component-update", "--disable-sync", "--window-size=1400,900"):
+        options.add_argument(arg)
+    return webdriver.Chrome(options=options, service=Service("/usr/bin/chromedriver"))
+
+
+class Watcher(threading.Thread):
+    """A viewer that receives every frame, as a watching tab does (it decodes nothing: the server's cost is measured)."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        from websockets.sync.client import connect
+
+        self.ws = connect(f"ws://127.0.0.1:{port}/ws", max_queue=None)
+        self.ws.send(json.dumps({"type": "view", "cameras": ["left", "center", "right", "topdown"]}))
+        self.frames, self.stop = 0, False
+
+    def run(self) -> None:
+        while not self.stop:
+            try:
+                if isinstance(self.ws.recv(timeout=1), bytes):
+                    self.frames += 1
+                    self.ws.send('{"type": "drawn"}')
+            except TimeoutError:
+                continue
+            except Exception:  # noqa: BLE001 - the connection closed: done
+                return
+
+    def close(self) -> None:
+        self.stop = True
+        self.ws.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="length of each measuring window")
+    ap.add_argument("--presses", type=int, default=40)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.keys import Keys
+
+    out: dict[str, object] = {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "python": platform.python_version()}
+    with tempfile.TemporaryDirectory() as tmp:
+        proc, port = start_server(os.path.join(tmp, "rec"))
+        browser = open_browser()
+        try:
+            browser.get(f"http://127.0.0.1:{port}/")
+            while not browser.execute_script("return window.cockpit.frames > 10"):
+                time.sleep(0.1)
+            js = "return window.cockpit"
+            ActionChains(browser).send_keys("r").perform()  # record, as a person would
+            ActionChains(browser).key_down(Keys.ARROW_UP).perform()
+            time.sleep(2.0)
+            f0, c0, t0 = browser.execute_script(js + ".frames"), cpu_s(proc.pid), time.monotonic()
+            time.sleep(args.seconds)
+            f1, c1, t1 = browser.execute_script(js + ".frames"), cpu_s(proc.pid), time.monotonic()
+            tel = browser.execute_script(js + ".telemetry")
+            out["stream_frames_per_s"] = round((f1 - f0) / (t1 - t0), 2)
+            out["server_cpu_one_tab_pct"] = round(100 * (c1 - c0) / (t1 - t0), 1)
+            out["recorded_frames"] = tel["recorded_frames"]
+            assert tel["recording"], "the page did not start recording"
+            ActionChains(browser).key_up(Keys.ARROW_UP).perform()
+            browser.execute_script("window.cockpit.latencies_ms.length = 0")
+            for i in range(args.presses):
+                key = Keys.ARROW_LEFT if i % 2 else Keys.ARROW_RIGHT
+                ActionChains(browser).key_down(key).pause(0.12).key_up(key).pause(0.13 + 0.011 * (i % 3)).perform()
+            time.sleep(0.5)
+            lat = np.array(browser.execute_script(js + ".latencies_ms"))
+            out["key_to_frame_ms"] = {
+                "median": round(float(np.median(lat)), 1),
+                "p90": round(float(np.percentile(lat, 90)), 1),
+                "max": round(float(lat.max()), 1),
+                "n": int(lat.size),
+            }
+            per_viewers = {}
+            watchers: list[Watcher] = []
+            for n in (0, 1, 2, 4):
+                while len(watchers) < n:
+                    watchers.append(Watcher(port))
+                    watchers[-1].start()
+                time.sleep(1.0)
+                c0, t0 = cpu_s(proc.pid), time.monotonic()
+                frames0 = [w.frames for w in watchers]
+                time.sleep(args.seconds / 2)
+                c1, t1 = cpu_s(proc.pid), time.monotonic()
+                got = [(w.frames - f) / (t1 - t0) for w, f in zip(watchers, frames0, strict=True)]
+                per_viewers[n] = {"server_cpu_pct": round(100 * (c1 - c0) / (t1 - t0), 1), "watcher_frames_per_s": [round(g, 1) for g in got]}
+            for w in watchers:
+                w.close()
+            slope = np.polyfit(list(per_viewers), [v["server_cpu_pct"] for v in per_viewers.values()], 1)[0]
+            out["extra_viewers"] = per_viewers
+            out["server_cpu_pct_per_viewer"] = round(float(slope), 2)
+        finally:
+            browser.quit()
+            proc.terminate()
+            proc.wait(10)
+    print(json.dumps(out, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
