@@ -9,7 +9,10 @@ the page, then measures:
 - key press to frame: from the page's keydown event to the first frame drawn whose telemetry
   acknowledges that key's input, over ``--presses`` presses (target median <= 50 ms);
 - CPU per viewer: the server's CPU time per wall second with 0, 1, 2 and 4 more viewers (websocket
-  clients that receive every frame as a tab does), and the slope.
+  clients that receive every frame as a tab does), and the slope;
+- the codecs a page decodes natively, on the same three camera frames and top-down view: encode time
+  and bytes per step for JPEG at three qualities, WebP and PNG (what "as JPEG or whatever measures
+  best" was chosen on).
 
     python benchmarks/cockpit.py [--seconds 10] [--presses 40] [--json out.json]
 """
@@ -64,26 +67,47 @@ class Watcher(threading.Thread):
 
     def __init__(self, port: int) -> None:
         super().__init__(daemon=True)
-        from websockets.sync.client import connect
-
-        self.ws = connect(f"ws://127.0.0.1:{port}/ws", max_queue=None)
-        self.ws.send(json.dumps({"type": "view", "cameras": ["left", "center", "right", "topdown"]}))
-        self.frames, self.stop = 0, False
+        self.port, self.frames = port, 0
+        self.stop, self.connected = threading.Event(), threading.Event()
 
     def run(self) -> None:
-        while not self.stop:
-            try:
-                if isinstance(self.ws.recv(timeout=1), bytes):
-                    self.frames += 1
-                    self.ws.send('{"type": "drawn"}')
-            except TimeoutError:
-                continue
-            except Exception:  # noqa: BLE001 - the connection closed: done
-                return
+        from websockets.sync.client import connect
 
-    def close(self) -> None:
-        self.stop = True
-        self.ws.close()
+        with connect(f"ws://127.0.0.1:{self.port}/ws", max_queue=None) as ws:
+            ws.send(json.dumps({"type": "view", "cameras": ["left", "center", "right", "topdown"]}))
+            self.connected.set()
+            while not self.stop.is_set():
+                try:
+                    if isinstance(ws.recv(timeout=0.5), bytes):
+                        self.frames += 1
+                        ws.send('{"type": "drawn"}')
+                except TimeoutError:
+                    continue
+
+
+def codecs(repeats: int = 30) -> dict[str, dict[str, float]]:
+    """Encode cost and size of one step's views (three 320x160 cameras and the 240x240 top-down view)."""
+    import cv2
+
+    from drivelab.sim.simulator import Simulator
+
+    sim = Simulator(3)
+    sim.reset(s_m=120.0)
+    views = [*sim.render(["left", "center", "right"]).values(), sim.render_topdown(240, 50.0)]
+    bgr = [cv2.cvtColor(v, cv2.COLOR_RGB2BGR) for v in views]
+    out = {}
+    for name, ext, params in (
+        ("jpeg q70", ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 70]),
+        ("jpeg q80", ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 80]),
+        ("jpeg q90", ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 90]),
+        ("webp q80", ".webp", [cv2.IMWRITE_WEBP_QUALITY, 80]),
+        ("png", ".png", [cv2.IMWRITE_PNG_COMPRESSION, 1]),
+    ):
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            size = sum(len(cv2.imencode(ext, img, params)[1]) for img in bgr)
+        out[name] = {"encode_ms_per_step": round((time.perf_counter() - t0) / repeats * 1e3, 2), "kib_per_step": round(size / 1024, 1)}
+    return out
 
 
 def main() -> None:
@@ -96,6 +120,7 @@ def main() -> None:
     from selenium.webdriver.common.keys import Keys
 
     out: dict[str, object] = {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "python": platform.python_version()}
+    out["codecs"] = codecs()
     with tempfile.TemporaryDirectory() as tmp:
         proc, port = start_server(os.path.join(tmp, "rec"))
         browser = open_browser()
@@ -134,15 +159,18 @@ def main() -> None:
                 while len(watchers) < n:
                     watchers.append(Watcher(port))
                     watchers[-1].start()
+                    watchers[-1].connected.wait(10)
                 time.sleep(1.0)
                 c0, t0 = cpu_s(proc.pid), time.monotonic()
                 frames0 = [w.frames for w in watchers]
                 time.sleep(args.seconds / 2)
                 c1, t1 = cpu_s(proc.pid), time.monotonic()
                 got = [(w.frames - f) / (t1 - t0) for w, f in zip(watchers, frames0, strict=True)]
-                per_viewers[n] = {"server_cpu_pct": round(100 * (c1 - c0) / (t1 - t0), 1), "watcher_frames_per_s": [round(g, 1) for g in got]}
+                cpu_pct = round(100 * (c1 - c0) / (t1 - t0), 1)
+                per_viewers[n] = {"server_cpu_pct": cpu_pct, "watcher_frames_per_s": [round(g, 1) for g in got]}
             for w in watchers:
-                w.close()
+                w.stop.set()
+                w.join(5)
             slope = np.polyfit(list(per_viewers), [v["server_cpu_pct"] for v in per_viewers.values()], 1)[0]
             out["extra_viewers"] = per_viewers
             out["server_cpu_pct_per_viewer"] = round(float(slope), 2)

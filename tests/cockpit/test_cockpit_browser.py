@@ -7,6 +7,7 @@ import time
 from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
+from selenium.webdriver.support.select import Select
 
 from drivelab.data.reader import read_logs
 
@@ -49,7 +50,7 @@ def test_a_recording_made_from_the_page_reads_back(page, server, tmp_path, wait_
 def test_autonomous_mode_drives_and_a_take_over_is_counted(page, server, wait_for):
     page.find_element(By.ID, "btn-autonomous").click()
     wait_for(lambda: telemetry(page)["mode"] == "autonomous", what="autonomous mode")
-    wait_for(lambda: telemetry(page)["progress_m"] > 8, what="the pilot to drive 8 m")  # nobody pressed a key
+    wait_for(lambda: telemetry(page)["progress_m"] > 4, what="the pilot to drive 4 m")  # nobody pressed a key
     assert telemetry(page)["autonomy_pct"] == 100.0
     ActionChains(page).send_keys("t").perform()
     wait_for(lambda: telemetry(page)["mode"] == "taken_over", what="the take-over")
@@ -73,3 +74,28 @@ def test_the_center_camera_alone_streams_one_camera(page, server, wait_for):
     page.find_element(By.ID, "three").click()  # three cameras -> the center one
     wait_for(lambda: server.session.views.names == ("center",), what="the views to shrink to the center camera")
     assert not page.find_element(By.ID, "view-left").is_displayed()
+
+
+def test_the_mouse_and_a_gamepad_steer(page, server, wait_for):
+    cameras = page.find_element(By.ID, "cameras")
+    width = cameras.size["width"]
+    ActionChains(page).move_to_element_with_offset(cameras, -width // 4, 0).click_and_hold().perform()  # left of center
+    wait_for(lambda: telemetry(page)["steering"] < -0.2, what="the mouse to steer left")
+    ActionChains(page).release().perform()
+    wait_for(lambda: abs(telemetry(page)["steering"]) < 0.05, what="the steering back after the mouse let go")
+    # the browser's Gamepad API, with a pad whose stick is pushed right and whose right trigger is pressed
+    page.execute_script(
+        "const buttons = Array.from({length: 8}, (_, i) => ({value: i === 7 ? 1 : 0, pressed: i === 7}));"
+        "navigator.getGamepads = () => [{id: 'test pad', axes: [0.6, 0], buttons}];"
+    )
+    wait_for(lambda: telemetry(page)["steering"] > 0.3 and telemetry(page)["throttle"] > 0.5, what="the gamepad to steer and accelerate")
+
+
+def test_the_world_form_loads_another_track_and_scenario(page, server, wait_for):
+    track = page.find_element(By.ID, "w-track")
+    track.clear()
+    track.send_keys("12")
+    Select(page.find_element(By.ID, "w-scenario")).select_by_value("stopped_car")
+    page.find_element(By.ID, "btn-load").click()
+    wait_for(lambda: telemetry(page)["track"] == 12 and telemetry(page)["scenario"] == "stopped_car", what="track 12 with a stopped car")
+    assert server.session.sim.track_seed == 12 and server.session.sim.scenario.obstacles

@@ -89,6 +89,21 @@ def test_one_tab_drives_the_others_watch_and_the_next_drives_when_it_goes(server
     assert server.stats.problems["watcher"] == 1
 
 
+def test_the_recording_of_a_driving_tab_that_goes_is_complete(server, tmp_path):
+    with connect(ws_url(server), max_queue=None) as ws:
+        next_text(ws, "hello")
+        send(ws, type="record", on=True)
+        send(ws, type="input", seq=1, throttle=1.0)
+        while latest_frame(ws, 0.1)["recorded_frames"] < 15:
+            pass
+    deadline = time.monotonic() + 5
+    while server.session.recording is not None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert server.session.recording is None  # the tab went: its recording was finished
+    log = read_logs([tmp_path / "rec"], strict=True)
+    assert len(log) >= 15 and len(log) == len(log.ground_truth["track"])
+
+
 def test_malformed_messages_are_logged_once_per_kind_and_the_server_goes_on(server, caplog):
     with caplog.at_level(logging.WARNING, logger="drivelab.cockpit"), connect(ws_url(server)) as ws:
         next_text(ws, "hello")
