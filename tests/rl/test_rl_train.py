@@ -18,7 +18,7 @@ EASY = (("track", 3), ("world", WorldConfig(scenery=False)))
 
 
 def pilot_checkpoint(run):
-    from drivelab.rl.pilot import default_checkpoint
+    from drivelab.rl.runfolder import default_checkpoint
 
     return default_checkpoint(run)
 

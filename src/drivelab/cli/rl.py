@@ -143,7 +143,7 @@ def _score(args: argparse.Namespace) -> int:
     from drivelab.errors import ConfigError
     from drivelab.rl.agents import check_positive_int
     from drivelab.rl.foreign import FOREIGN_TEST_SEED, score
-    from drivelab.rl.pilot import run_and_checkpoint
+    from drivelab.rl.runfolder import run_and_checkpoint
 
     run, checkpoint = run_and_checkpoint(args.run)
     first = FOREIGN_TEST_SEED if args.first_seed is None else args.first_seed

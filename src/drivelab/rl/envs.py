@@ -11,6 +11,9 @@ import numpy as np
 
 from drivelab.envs import LaneFollowEnv, lane_follow_config
 from drivelab.rl.agents import AgentSpec
+from drivelab.rl.foreign import make_foreign
+
+# torch, Stable-Baselines3 and the cloned model are imported where they are used: the RL pilot imports this module.
 
 #: PilotNet's input after drivelab's preprocessing (crop rows 60–135 of the 320×160 frame, 66×200, YUV)
 PILOTNET_IMAGE_SHAPE = (66, 200, 3)
@@ -132,8 +135,6 @@ def env_factory(
                 torch.set_num_threads(1)  # the frozen trunk runs in every env process
             env = make_lane_follow(spec, features_from=features_from, **overrides)
         else:
-            from drivelab.rl.foreign import make_foreign
-
             env = make_foreign(env_id, spec.algorithm)
         env.reset(seed=seed + rank)
         return Monitor(env)

@@ -17,12 +17,19 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
-from drivelab.errors import ConfigError, IncompatibleModelError, MissingFileError
+from drivelab.errors import ConfigError, IncompatibleModelError
+from drivelab.rl.agents import agent_spec
+from drivelab.rl.runfolder import checkpoint_dir, default_checkpoint, load_policy_weights, read_run
+
+# torch and Stable-Baselines3 are imported only when a policy is loaded: making an env (drivelab.rl.envs) does not load them.
 
 CARRACING_FRAME_SKIP = 4  #: frames each action is held (rewards summed)
 CARRACING_IMAGE_PX = 64  #: side of the gray image after resizing (CarRacing renders 96×96)
@@ -39,8 +46,6 @@ def is_car_racing(env_id: str) -> bool:
 
 def make_foreign(env_id: str, algorithm: str) -> Any:
     """``gym.make(env_id)`` with the preprocessing above for CarRacing (discrete actions for DQN)."""
-    import gymnasium as gym
-
     try:
         env = gym.make(env_id, **({"continuous": False} if algorithm == "dqn" and is_car_racing(env_id) else {}))
     except gym.error.Error as e:  # an unknown id, or Box2D missing (pip install -e '.[bench]' installs gymnasium[box2d])
@@ -60,23 +65,15 @@ def make_foreign(env_id: str, algorithm: str) -> Any:
 def load_foreign_policy(run: Path, checkpoint: str | None = None) -> tuple[Any, dict[str, Any], Any]:
     """(the SB3 model with the weights of ``RUN/checkpoint`` — best if any, else the last —, run.json, the env it was
     built on) of a foreign-env run; the caller drives and closes the env."""
-    from dataclasses import replace
-
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from drivelab.rl.agents import agent_spec
-    from drivelab.rl.checkpoint import read_run
     from drivelab.rl.dqn import build_model
-    from drivelab.rl.pilot import default_checkpoint
-    from drivelab.rl.train import load_policy_weights
 
     meta = read_run(run)
     if not meta.get("foreign_env"):
         raise IncompatibleModelError(f"{run}: trained on drivelab's LaneFollow-v0: grade it with drivelab evaluate {run}")
     spec = agent_spec(meta["agent"])
-    ckpt = run / (checkpoint or default_checkpoint(run))
-    if not (ckpt / "state.json").is_file():
-        raise MissingFileError(ckpt / "state.json", "no such checkpoint in this RL run (train it first)")
+    ckpt = checkpoint_dir(run, checkpoint or default_checkpoint(run))
     hyper = replace(spec.hyper, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items()})
     hyper = replace(hyper, buffer_size=1)
     env = make_foreign(meta["env_id"], spec.algorithm)
@@ -95,7 +92,6 @@ def episode_returns(
 ) -> list[float]:
     """The greedy policy's return (the env's own reward, summed) in one episode per reset seed."""
     import torch
-    from tqdm import tqdm
 
     model, meta, env = load_foreign_policy(Path(run), checkpoint)
     threads = torch.get_num_threads()

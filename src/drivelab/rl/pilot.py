@@ -15,34 +15,31 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from drivelab.driving.pilots import PilotKind, PilotOptions
 from drivelab.envs import lane_follow_config
 from drivelab.envs.observations import observe_from
-from drivelab.errors import IncompatibleModelError, MissingFileError
+from drivelab.errors import IncompatibleModelError
 from drivelab.rl.agents import agent_spec
-from drivelab.rl.checkpoint import is_run_dir, read_run
+from drivelab.rl.envs import PILOTNET_IMAGE_SHAPE, FrozenTrunk, transform_observation
+from drivelab.rl.qlearning import QTable, StateGrid
+from drivelab.rl.runfolder import (
+    PRETRAINED_DIR,
+    checkpoint_dir,
+    default_checkpoint,
+    describe_space,
+    is_run_dir,
+    json_norm,
+    load_policy_weights,
+    load_qtable,
+    read_run,
+    run_and_checkpoint,
+)
 from drivelab.types import Controls, Observation
 
-#: sub-folders of a run that hold a policy: ``drivelab evaluate RUN/best`` or ``RUN/checkpoint`` (the last)
-CHECKPOINT_NAMES = ("best", "checkpoint")
-
-
-def run_and_checkpoint(path: str | Path) -> tuple[Path, str | None]:
-    """``RUN`` -> (RUN, None: the default checkpoint); ``RUN/best`` or ``RUN/checkpoint`` -> (RUN, that name)."""
-    p = Path(path)
-    if p.name in CHECKPOINT_NAMES and not is_run_dir(p) and is_run_dir(p.parent):
-        return p.parent, p.name
-    return p, None
-
-
-def default_checkpoint(run: Path) -> str:
-    """``best`` when the run has a validated best checkpoint, else ``checkpoint`` (the last)."""
-    from drivelab.rl.validate import LAST_DIR, best_dir
-
-    best = best_dir(run)
-    return best.name if best is not None else LAST_DIR
+# torch and Stable-Baselines3 are imported only when a policy network is built: finding the pilot kinds stays fast.
 
 
 class RLPilot:
@@ -52,8 +49,7 @@ class RLPilot:
         run = Path(run_dir)
         meta = read_run(run)
         self.checkpoint = checkpoint or default_checkpoint(run)
-        if not (run / self.checkpoint / "state.json").is_file():
-            raise MissingFileError(run / self.checkpoint / "state.json", "no such checkpoint in this RL run (train it first)")
+        ckpt = checkpoint_dir(run, self.checkpoint)
         if meta.get("foreign_env"):
             raise IncompatibleModelError(
                 f"{run}: trained on {meta['env_id']}, not on drivelab's LaneFollow-v0: it cannot drive here "
@@ -80,11 +76,8 @@ class RLPilot:
         self._cameras: tuple[str, ...] = tuple(self.observation_type.cameras)
         self._trunk = None
         if self.spec.vf == "pretrained" and "pilotnet" in (meta.get("observation_space") or {}):
-            from drivelab.rl.envs import FrozenTrunk
-            from drivelab.rl.train import PRETRAINED_DIR
-
             self._trunk = FrozenTrunk(run / PRETRAINED_DIR)  # the frozen trunk the agent's features came from in training
-        self._policy = _load_policy(run / self.checkpoint, run, meta, self.spec, self.observation_type, self.action_type)
+        self._policy = _load_policy(ckpt, run, meta, self.spec, self.observation_type, self.action_type)
         self.reset()
 
     def reset(self) -> None:
@@ -103,8 +96,6 @@ class RLPilot:
             self._left -= 1
             return self.action_type.to_controls(self._held, observation.speed_mps)
         obs = observe_from(self.observation_type, observation, f"the RL pilot {self.name}")
-        from drivelab.rl.envs import transform_observation
-
         obs = self._trunk.observe(obs) if self._trunk is not None else transform_observation(self.spec.vf, obs)
         self._held = self._policy(obs)
         self._left = self.env_config.frame_skip - 1
@@ -114,24 +105,14 @@ class RLPilot:
 def _load_policy(ckpt: Path, run: Path, meta: dict[str, Any], spec: Any, obs_type: Any, action_type: Any) -> Any:
     """obs -> action of the checkpoint folder ``ckpt`` of ``run`` (greedy)."""
     if spec.algorithm == "qlearning":
-        from safetensors.numpy import load_file
-
-        from drivelab.rl.qlearning import QTable, StateGrid
-
         grid = StateGrid.of(spec.hyper)
         table = QTable(grid.n_states, action_type.space().n)
-        q = load_file(str(ckpt / "qtable.safetensors"))["q"]
-        if q.shape != table.q.shape:
-            raise IncompatibleModelError(f"{ckpt}: Q-table of shape {q.shape}, the agent {spec.name} needs {table.q.shape}")
-        table.q[:] = q
+        load_qtable(table.q, ckpt, spec.name)
         rng = np.random.default_rng(0)  # ties (unvisited states) broken at random, reproducibly
         return lambda obs: table.greedy(grid.index_obs(obs), rng)
-    import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from drivelab.rl.dqn import build_model
-    from drivelab.rl.envs import PILOTNET_IMAGE_SHAPE
-    from drivelab.rl.train import _describe_space, json_norm, load_policy_weights
 
     space = obs_type.space()
     if spec.vf == "pretrained":
@@ -159,10 +140,10 @@ def _load_policy(ckpt: Path, run: Path, meta: dict[str, Any], spec: Any, obs_typ
         **{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items() if k not in ("buffer_size",)},
     )
     model = build_model(spec, DummyVecEnv([_Stub]), 0, hyper)
-    if json_norm(_describe_space(model.observation_space)) != json_norm(meta["observation_space"]):
+    if json_norm(describe_space(model.observation_space)) != json_norm(meta["observation_space"]):
         raise IncompatibleModelError(
             f"{run}: the checkpoint's observation space {meta['observation_space']} does not match "
-            f"the agent's {_describe_space(model.observation_space)}"
+            f"the agent's {describe_space(model.observation_space)}"
         )
     load_policy_weights(model, ckpt)
     model.policy.set_training_mode(False)

@@ -1,6 +1,6 @@
 """``drivelab rl train``: train an agent into a run folder, with checkpoints, resume and a learning curve.
 
-One folder per run (see :mod:`drivelab.rl.checkpoint` for its files). A run resumed with
+One folder per run (see :mod:`drivelab.rl.runfolder` for its files). A run resumed with
 ``--resume`` continues from its last checkpoint with the same step count, ε schedule, target
 network, optimizer moments and (unless ``--no-replay``) replay buffer; the episode in progress
 at the interruption is lost. RNG streams restart: Q-learning's from the seed and the step count;
@@ -19,29 +19,38 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from drivelab.errors import ConfigError, IncompatibleModelError
+from drivelab.rl import foreign
 from drivelab.rl.agents import AgentSpec, QLearningConfig, agent_spec, check_positive_int
-from drivelab.rl.checkpoint import (
+from drivelab.rl.envs import make_lane_follow, make_vec_env
+from drivelab.rl.qlearning import QTable, StateGrid, bellman_update, epsilon
+from drivelab.rl.runfolder import (
+    CANDIDATE_DIR,
+    LAST_DIR,
+    PRETRAINED_DIR,
     RUN_FORMAT,
     RUN_VERSION,
-    load_optimizer,
-    load_replay,
-    load_tensors,
-    optimizer_tensors,
+    describe_space,
+    json_norm,
+    load_qtable,
+    load_sb3_checkpoint,
     read_run,
-    save_replay,
-    save_tensors,
+    read_state,
+    save_qtable,
+    save_sb3_checkpoint,
+    save_sb3_policy,
     write_json,
 )
 from drivelab.rl.validate import (
-    CANDIDATE_DIR,
     DEFAULT_EVAL_EVERY,
     DEFAULT_VAL_MAX_SECONDS,
     DEFAULT_VAL_TRACKS,
@@ -53,6 +62,8 @@ from drivelab.rl.validate import (
     validate,
     validate_foreign,
 )
+
+# torch, Stable-Baselines3, matplotlib and the cloned model are imported where they are used: importing the trainer stays fast.
 
 EPISODE_FIELDS = ("env_steps", "wall_s", "episode", "return", "length", "progress_m", "lap_fraction", "laps", "end_reason", "track")
 #: a validation row (``episode`` empty): clean laps of laps driven on the validation tracks, autonomy, RMSE, speed, 1 if it became the best
@@ -87,16 +98,6 @@ class TrainOptions:
     eval_every: int = DEFAULT_EVAL_EVERY  #: env steps between validations that keep the best checkpoint (0: none)
     val_tracks: tuple[int, ...] = DEFAULT_VAL_TRACKS  #: validation tracks (reserved training-range seeds 9990–9999), one lap each
     val_max_seconds: float | None = DEFAULT_VAL_MAX_SECONDS  #: a validation drive ends after a lap or this much simulated time
-
-
-def _describe_space(space: Any) -> Any:
-    import gymnasium as gym
-
-    if isinstance(space, gym.spaces.Dict):
-        return {k: _describe_space(s) for k, s in space.spaces.items()}
-    if isinstance(space, gym.spaces.Discrete):
-        return {"type": "Discrete", "n": int(space.n)}
-    return {"type": type(space).__name__, "shape": list(space.shape), "dtype": str(space.dtype)}
 
 
 def _hyper(spec: AgentSpec, opts: TrainOptions) -> Any:
@@ -172,11 +173,9 @@ class Validator:
     """Validates the policy every ``eval_every`` env steps and keeps the best one as ``RUN/best``."""
 
     def __init__(self, out: Path, opts: TrainOptions, curve: CurveWriter, state: dict[str, Any], step: int) -> None:
-        import shutil
-
         check_validation_options(opts)
         self.out, self.every, self.curve = out, opts.eval_every, curve
-        self.foreign = opts.env_id is not None  # validated by its mean return on FOREIGN_VALIDATION_SEEDS
+        self.foreign = opts.env_id is not None  # validated by its mean return on foreign.FOREIGN_VALIDATION_SEEDS
         self.tracks = check_val_tracks(opts.val_tracks) if self.every and not self.foreign else ()
         self.max_seconds = opts.val_max_seconds
         self.best: ValidationScore | ReturnScore | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
@@ -191,8 +190,6 @@ class Validator:
 
     def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> ValidationScore | ReturnScore:
         """Save the policy with ``save_candidate(folder)``, grade it, promote it if it is the best so far."""
-        import shutil
-
         self.next_at = (step // self.every + 1) * self.every
         cand = self.out / CANDIDATE_DIR
         shutil.rmtree(cand, ignore_errors=True)
@@ -200,9 +197,7 @@ class Validator:
         save_candidate(cand)
         score: ValidationScore | ReturnScore
         if self.foreign:
-            from drivelab.rl.foreign import FOREIGN_VALIDATION_SEEDS
-
-            score = validate_foreign(self.out, CANDIDATE_DIR, step, FOREIGN_VALIDATION_SEEDS)
+            score = validate_foreign(self.out, CANDIDATE_DIR, step, foreign.FOREIGN_VALIDATION_SEEDS)
         else:
             score = validate(self.out, CANDIDATE_DIR, step, self.tracks, self.max_seconds)
         is_best = score.beats(self.best)
@@ -247,7 +242,7 @@ class Validator:
 
 
 def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
-    import matplotlib
+    import matplotlib  # imported only to draw: it is slow to import and nothing else here needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -321,8 +316,8 @@ def _run_meta(spec: AgentSpec, opts: TrainOptions, hyper: Any, steps: int, obs_s
         "pretrained": opts.pretrained,
         "freeze": opts.freeze,
         "hyper": dataclasses.asdict(hyper),
-        "observation_space": _describe_space(obs_space),
-        "action_space": _describe_space(act_space),
+        "observation_space": describe_space(obs_space),
+        "action_space": describe_space(act_space),
     }
 
 
@@ -333,17 +328,9 @@ def _check_resume(out: Path, meta: dict[str, Any]) -> dict[str, Any]:
             raise IncompatibleModelError(
                 f"{out}: cannot resume: the run was trained with {key} = {old.get(key)!r}, this call gives {meta.get(key)!r}"
             )
-    if not (out / "checkpoint" / "state.json").is_file():
+    if not (out / LAST_DIR / "state.json").is_file():
         raise IncompatibleModelError(f"{out}: cannot resume: no checkpoint yet (checkpoint/state.json is missing)")
     return old
-
-
-def json_norm(x: Any) -> Any:
-    import json
-
-    from drivelab.rl.checkpoint import _jsonable
-
-    return json.loads(json.dumps(x, default=_jsonable))
 
 
 def train(opts: TrainOptions) -> dict[str, Any]:
@@ -367,7 +354,7 @@ def train(opts: TrainOptions) -> dict[str, Any]:
     if opts.resume and not out.exists():
         read_run(out)  # the clear "no such run folder" error
     out.mkdir(parents=True, exist_ok=True)
-    (out / "checkpoint").mkdir(exist_ok=True)
+    (out / LAST_DIR).mkdir(exist_ok=True)
     if spec.algorithm == "qlearning":
         return _train_qlearning(spec, opts, steps, out)
     return _train_sb3(spec, opts, steps, out)
@@ -377,10 +364,8 @@ def train(opts: TrainOptions) -> dict[str, Any]:
 def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dict[str, Any]:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
-    from tqdm import tqdm
 
     from drivelab.rl.dqn import build_model, replay_bytes
-    from drivelab.rl.envs import make_vec_env
 
     hyper = _hyper(spec, opts)
     pretrained = opts.pretrained
@@ -405,7 +390,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
             old = _check_resume(out, meta)
             meta["total_steps"] = max(steps, int(old.get("total_steps", steps)))
             steps = meta["total_steps"]
-            state = load_sb3_checkpoint(model, out / "checkpoint")
+            state = load_sb3_checkpoint(model, out / LAST_DIR)
         else:
             write_json(out / "run.json", meta)
         curve = CurveWriter(out, opts.resume)
@@ -444,7 +429,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
             }
 
         def checkpoint() -> None:
-            save_sb3_checkpoint(model, out / "checkpoint", snapshot(), opts.save_replay)
+            save_sb3_checkpoint(model, out / LAST_DIR, snapshot(), opts.save_replay)
             plot_curve(curve.path, out / "learning_curve.png", f"{spec.name} on {opts.env_id or 'LaneFollow-v0'} (seed {opts.seed})")
 
         def run_validation() -> None:
@@ -519,12 +504,7 @@ def _train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> di
         torch.set_num_threads(caller_threads)  # a caller in the same process (the demo) keeps its own setting
 
 
-PRETRAINED_DIR = "pretrained"  #: in a run folder: the cloned model whose frozen trunk makes a dqn-pre-cnn agent's features
-
-
 def _copy_pretrained(model_dir: str | None, out: Path) -> Path:
-    import shutil
-
     from drivelab.cloning.card import CARD_NAME, WEIGHTS_NAME
     from drivelab.cloning.train import load_model
 
@@ -538,111 +518,20 @@ def _copy_pretrained(model_dir: str | None, out: Path) -> Path:
     return dst
 
 
-def _policy_tensors(model: Any) -> dict[str, Any]:
-    tensors = dict(model.policy.state_dict())
-    if getattr(model, "log_ent_coef", None) is not None:
-        tensors["sac.log_ent_coef"] = model.log_ent_coef.detach()
-    return tensors
-
-
-def save_sb3_policy(model: Any, folder: Path, state: dict[str, Any]) -> None:
-    """The weights and state.json only: what the RL pilot loads (``RUN/best``)."""
-    save_tensors(_policy_tensors(model), folder / "model.safetensors")
-    write_json(folder / "state.json", dict(state, policy_only=True))
-
-
-def save_sb3_checkpoint(model: Any, ckpt: Path, state: dict[str, Any], with_replay: bool) -> None:
-    tensors = _policy_tensors(model)
-    opt_tensors: dict[str, Any] = {}
-    opt_meta: dict[str, Any] = {}
-    for name, opt in _optimizers(model).items():
-        t, m = optimizer_tensors(name, opt)
-        opt_tensors.update(t)
-        opt_meta[name] = m
-    save_tensors(tensors, ckpt / "model.safetensors")
-    save_tensors(opt_tensors, ckpt / "optimizers.safetensors") if opt_tensors else None
-    state = dict(
-        state,
-        n_updates=int(model._n_updates),
-        n_calls=int(getattr(model, "_n_calls", 0)),
-        exploration_rate=float(getattr(model, "exploration_rate", 0.0)),
-        optimizers=opt_meta,
-        replay=bool(with_replay and model.replay_buffer is not None),
-    )
-    if state["replay"]:
-        save_replay(model.replay_buffer, ckpt / "replay.npz")
-    write_json(ckpt / "state.json", state)
-
-
-def _optimizers(model: Any) -> dict[str, Any]:
-    if hasattr(model, "q_net"):
-        return {"policy": model.policy.optimizer}
-    opts = {"actor": model.actor.optimizer, "critic": model.critic.optimizer}
-    if getattr(model, "ent_coef_optimizer", None) is not None:
-        opts["ent_coef"] = model.ent_coef_optimizer
-    return opts
-
-
-def load_policy_weights(model: Any, ckpt: Path) -> dict[str, Any]:
-    """Load a checkpoint's weights into a freshly built model; a model of another shape is refused clearly."""
-    import json
-
-    tensors = load_tensors(ckpt / "model.safetensors")
-    log_ent = tensors.pop("sac.log_ent_coef", None)
-    own = model.policy.state_dict()
-    bad = sorted(set(own) ^ set(tensors)) + [k for k in own if k in tensors and own[k].shape != tensors[k].shape]
-    if bad:
-        raise IncompatibleModelError(f"{ckpt}: the checkpoint does not fit this agent's network (first mismatch: {bad[0]})")
-    model.policy.load_state_dict(tensors)
-    if log_ent is not None and getattr(model, "log_ent_coef", None) is not None:
-        with __import__("torch").no_grad():
-            model.log_ent_coef.copy_(log_ent)
-    return json.loads((ckpt / "state.json").read_text())
-
-
-def load_sb3_checkpoint(model: Any, ckpt: Path) -> dict[str, Any]:
-    state = load_policy_weights(model, ckpt)
-    if (ckpt / "optimizers.safetensors").exists():
-        opt_tensors = load_tensors(ckpt / "optimizers.safetensors")
-        for name, opt in _optimizers(model).items():
-            if name in state["optimizers"]:
-                load_optimizer(name, opt, opt_tensors, state["optimizers"][name])
-    model.num_timesteps = int(state["num_timesteps"])
-    model._n_updates = int(state["n_updates"])
-    if hasattr(model, "_n_calls"):
-        model._n_calls = int(state["n_calls"])
-    if hasattr(model, "exploration_rate"):
-        model.exploration_rate = float(state["exploration_rate"])
-    if state.get("replay") and (ckpt / "replay.npz").exists():
-        load_replay(model.replay_buffer, ckpt / "replay.npz")
-    return state
-
-
 # --- tabular Q-learning --------------------------------------------------------------------------
 def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dict[str, Any]:
-    from safetensors.numpy import load_file, save_file
-    from tqdm import tqdm
-
-    from drivelab.rl.envs import make_lane_follow
-    from drivelab.rl.qlearning import QTable, StateGrid, bellman_update, epsilon
-
     cfg: QLearningConfig = spec.hyper
     env = make_lane_follow(spec, **dict(opts.env_overrides))
     grid = StateGrid.of(cfg)
     table = QTable(grid.n_states, int(env.action_space.n))
     meta = _run_meta(spec, opts, cfg, steps, env.observation_space, env.action_space)
     state: dict[str, Any] = {"num_timesteps": 0, "episodes": 0, "wall_s": 0.0, "learner_s": 0.0}
-    ckpt = out / "checkpoint"
+    ckpt = out / LAST_DIR
     if opts.resume:
         old = _check_resume(out, meta)
         meta["total_steps"] = steps = max(steps, int(old.get("total_steps", steps)))
-        import json
-
-        state = json.loads((ckpt / "state.json").read_text())
-        q = load_file(str(ckpt / "qtable.safetensors"))["q"]
-        if q.shape != table.q.shape:
-            raise IncompatibleModelError(f"{ckpt}: Q-table of shape {q.shape}, this agent needs {table.q.shape}")
-        table.q[:] = q
+        state = read_state(ckpt)
+        load_qtable(table.q, ckpt, spec.name)
     else:
         write_json(out / "run.json", meta)
     rng = np.random.default_rng([opts.seed, int(state["num_timesteps"])])
@@ -669,9 +558,7 @@ def _train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path)
         }
 
     def save_table(folder: Path) -> None:
-        tmp = folder / "qtable.tmp.safetensors"
-        save_file({"q": table.q}, str(tmp))
-        tmp.replace(folder / "qtable.safetensors")
+        save_qtable(table.q, folder)
         write_json(folder / "state.json", snapshot())
 
     def checkpoint() -> None:

@@ -14,7 +14,7 @@ replay), evaluated from there through :class:`drivelab.rl.pilot.RLPilot` — the
 as ``drivelab evaluate`` — and, when it beats the best, swapped in as ``RUN/best/`` by renames
 (``best`` → ``best.old``, ``candidate`` → ``best``, then ``best.old`` removed), so ``RUN/best``
 is always one whole checkpoint; a crash between the renames leaves ``best.old``, which
-:func:`best_dir` still finds.
+:func:`drivelab.rl.runfolder.best_dir` still finds.
 """
 
 from __future__ import annotations
@@ -30,13 +30,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from drivelab.driving import evaluate
 from drivelab.envs.pool import VALIDATION_TRACKS
 from drivelab.errors import ConfigError, FileFormatError
+from drivelab.rl import foreign
+from drivelab.rl.pilot import RLPilot
+from drivelab.rl.runfolder import BEST_DIR, SCORE_NAME, best_dir, write_json
 
-BEST_DIR = "best"  #: in a run folder: the best-scoring checkpoint (policy weights, state.json, score.json)
-LAST_DIR = "checkpoint"  #: in a run folder: the last checkpoint (with optimizer moments and replay, for --resume)
-CANDIDATE_DIR = "candidate"  #: in a run folder: the policy being validated (transient)
-SCORE_NAME = "score.json"
+# torch is imported where it is used: the CLI imports this module to build its parser.
+
 #: validation tracks graded by default: 3 of the 10 reserved ones, one lap each
 DEFAULT_VAL_TRACKS: tuple[int, ...] = VALIDATION_TRACKS[:3]
 #: a validation drive ends after one lap or this many simulated seconds (a lap at 10 mph takes ~4 min)
@@ -112,15 +116,6 @@ def check_val_tracks(tracks: Sequence[int]) -> tuple[int, ...]:
     return tracks
 
 
-def best_dir(run: Path) -> Path | None:
-    """``RUN/best`` (or ``RUN/best.old`` left by a crash mid-swap); None before the first validation."""
-    for name in (BEST_DIR, BEST_DIR + ".old"):
-        d = Path(run) / name
-        if (d / SCORE_NAME).is_file():
-            return d
-    return None
-
-
 def read_best(run: Path) -> ValidationScore | ReturnScore | None:
     d = best_dir(run)
     if d is None:
@@ -135,8 +130,6 @@ def read_best(run: Path) -> ValidationScore | ReturnScore | None:
 
 def promote(run: Path, candidate: Path, score: ValidationScore | ReturnScore) -> Path:
     """Make ``candidate`` the run's best checkpoint (with its score.json), by renames."""
-    from drivelab.rl.checkpoint import write_json
-
     write_json(candidate / SCORE_NAME, score.to_json())
     best, old = Path(run) / BEST_DIR, Path(run) / (BEST_DIR + ".old")
     shutil.rmtree(old, ignore_errors=True)
@@ -151,7 +144,6 @@ def promote(run: Path, candidate: Path, score: ValidationScore | ReturnScore) ->
 def kept_rng_state() -> Iterator[None]:
     """Leave Python's, NumPy's and torch's global RNGs as they were: building the policy (SB3 seeds them)
     must not change the training run's exploration or replay sampling."""
-    import numpy as np
     import torch
 
     py, np_state, torch_state = random.getstate(), np.random.get_state(), torch.get_rng_state()
@@ -165,9 +157,6 @@ def kept_rng_state() -> Iterator[None]:
 
 def validate(run: Path, checkpoint: str, env_steps: int, tracks: Sequence[int], max_seconds: float | None) -> ValidationScore:
     """Grade the policy in ``RUN/checkpoint`` on ``tracks`` (one lap each) with the evaluator, in this process."""
-    from drivelab.driving import evaluate
-    from drivelab.rl.pilot import RLPilot
-
     t = time.perf_counter()
     with kept_rng_state():
         import torch
@@ -194,10 +183,8 @@ def validate(run: Path, checkpoint: str, env_steps: int, tracks: Sequence[int], 
 
 def validate_foreign(run: Path, checkpoint: str, env_steps: int, seeds: Sequence[int]) -> ReturnScore:
     """Grade the policy in ``RUN/checkpoint`` of a foreign-env run by its mean return, one episode per seed."""
-    from drivelab.rl.foreign import episode_returns, return_summary
-
     t = time.perf_counter()
     with kept_rng_state():
-        returns = episode_returns(run, checkpoint, tuple(seeds))
-    s = return_summary(returns)
+        returns = foreign.episode_returns(run, checkpoint, tuple(seeds))
+    s = foreign.return_summary(returns)
     return ReturnScore(int(env_steps), s["episodes"], s["mean_return"], s["std_return"], round(time.perf_counter() - t, 2))
