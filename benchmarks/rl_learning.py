@@ -90,7 +90,8 @@ def evaluate_run(
 
 
 def run_agent(agent: str, steps: int, args: argparse.Namespace) -> dict[str, Any]:
-    from drivelab.rl.train import TrainOptions, train
+    from drivelab.rl.options import TrainOptions
+    from drivelab.rl.train import train
 
     run = args.out / f"{agent}__seed{args.seed}"
     n_envs = 1 if agent == "qlearning" else args.envs

@@ -267,7 +267,8 @@ def _rl_stage(out: Path, cfg: DemoConfig, n: int, times: dict, progress: bool, l
     """Train dqn-pre-cnn on the demo's cloned trunk (one env, seeded), then drive its best checkpoint on the held-out tracks."""
     from drivelab.driving import evaluate, pilot_spec, table, write_json
     from drivelab.rl.agents import agent_spec
-    from drivelab.rl.train import TrainOptions, train
+    from drivelab.rl.options import TrainOptions
+    from drivelab.rl.train import train
     from drivelab.rl.validate import read_best
 
     t = time.perf_counter()

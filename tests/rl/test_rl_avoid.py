@@ -3,8 +3,9 @@
 import numpy as np
 
 from drivelab.driving.agv import run_scenario
+from drivelab.rl.options import TrainOptions
 from drivelab.rl.pilot import RLPilot
-from drivelab.rl.train import TrainOptions, train
+from drivelab.rl.train import train
 from drivelab.sim.scenario import ScenarioConfig
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.sim.world import WorldConfig

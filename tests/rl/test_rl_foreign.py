@@ -10,8 +10,10 @@ from drivelab.cli import main
 from drivelab.errors import ConfigError, IncompatibleModelError, MissingFileError
 from drivelab.rl import foreign
 from drivelab.rl.foreign import CARRACING_FRAME_STACK, CARRACING_IMAGE_PX, make_foreign
+from drivelab.rl.learning_curve import read_curve
+from drivelab.rl.options import TrainOptions
 from drivelab.rl.pilot import RLPilot
-from drivelab.rl.train import TrainOptions, read_curve, train
+from drivelab.rl.train import train
 from drivelab.rl.validate import ReturnScore, read_best
 
 

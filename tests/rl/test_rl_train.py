@@ -7,9 +7,11 @@ import pytest
 from drivelab.errors import ConfigError, FileFormatError, IncompatibleModelError, MissingFileError, UnknownNameError
 from drivelab.rl.agents import agent_spec
 from drivelab.rl.envs import make_lane_follow
+from drivelab.rl.learning_curve import read_curve
+from drivelab.rl.options import TrainOptions
 from drivelab.rl.pilot import PILOT_KIND, RLPilot
 from drivelab.rl.qlearning import StateGrid
-from drivelab.rl.train import TrainOptions, read_curve, train
+from drivelab.rl.train import train
 from drivelab.sim.simulator import Simulator
 from drivelab.sim.world import WorldConfig
 from drivelab.types import Observation

@@ -6,10 +6,12 @@ import pytest
 from drivelab.driving.pilots import pilot_spec
 from drivelab.envs.pool import POOL_SEED_LIMIT, VALIDATION_TRACKS, SimulatorPool
 from drivelab.errors import ConfigError, MissingFileError
+from drivelab.rl.learning_curve import read_curve, validation_rows
+from drivelab.rl.options import TrainOptions, check_val_tracks
 from drivelab.rl.pilot import PILOT_KIND, RLPilot
 from drivelab.rl.runfolder import best_dir
-from drivelab.rl.train import TrainOptions, read_curve, train, validation_rows
-from drivelab.rl.validate import ValidationScore, check_val_tracks, promote, read_best
+from drivelab.rl.train import train
+from drivelab.rl.validate import ValidationScore, promote, read_best
 from drivelab.sim.world import WorldConfig
 
 EASY = (("track", 3), ("world", WorldConfig(scenery=False)))

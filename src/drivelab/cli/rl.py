@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from drivelab.cli.common import track_range
-from drivelab.rl.validate import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
+from drivelab.rl.options import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -87,7 +87,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from drivelab.rl.agents import agent_spec
-    from drivelab.rl.train import TrainOptions, train
+    from drivelab.rl.options import TrainOptions
+    from drivelab.rl.train import train
 
     agent_spec(args.agent)  # a bad name fails before anything is built
     state = train(

@@ -20,6 +20,7 @@ is always one whole checkpoint; a crash between the renames leaves ``best.old``,
 from __future__ import annotations
 
 import json
+import math
 import os
 import random
 import shutil
@@ -33,20 +34,14 @@ from typing import Any
 import numpy as np
 
 from drivelab.driving import evaluate
-from drivelab.envs.pool import VALIDATION_TRACKS
-from drivelab.errors import ConfigError, FileFormatError
+from drivelab.errors import FileFormatError
 from drivelab.rl import foreign
+from drivelab.rl.learning_curve import CurveWriter
+from drivelab.rl.options import TrainOptions, check_val_tracks, check_validation_options
 from drivelab.rl.pilot import RLPilot
-from drivelab.rl.runfolder import BEST_DIR, SCORE_NAME, best_dir, write_json
+from drivelab.rl.runfolder import BEST_DIR, CANDIDATE_DIR, SCORE_NAME, best_dir, write_json
 
-# torch is imported where it is used: the CLI imports this module to build its parser.
-
-#: validation tracks graded by default: 3 of the 10 reserved ones, one lap each
-DEFAULT_VAL_TRACKS: tuple[int, ...] = VALIDATION_TRACKS[:3]
-#: a validation drive ends after one lap or this many simulated seconds (a lap at 10 mph takes ~4 min)
-DEFAULT_VAL_MAX_SECONDS = 300.0
-#: default env steps between validations (0 disables)
-DEFAULT_EVAL_EVERY = 5_000
+# torch is imported where it is used: reading a run's best score (drivelab rl train's report, the demo) does not load it.
 
 
 class _Score:
@@ -102,18 +97,6 @@ class ReturnScore(_Score):
     def key(self) -> tuple[float]:
         """The higher mean return."""
         return (round(self.mean_return, 6),)
-
-
-def check_val_tracks(tracks: Sequence[int]) -> tuple[int, ...]:
-    """Validation tracks must be reserved ones: a training track grades what was trained on, a held-out one leaks the test."""
-    tracks = tuple(int(t) for t in tracks)
-    bad = [t for t in tracks if t not in VALIDATION_TRACKS]
-    if not tracks or bad:
-        raise ConfigError(
-            f"--val-tracks must be among the reserved validation tracks {VALIDATION_TRACKS[0]}-{VALIDATION_TRACKS[-1]} "
-            f"(never trained on, not held out), got {list(tracks)!r}"
-        )
-    return tracks
 
 
 def read_best(run: Path) -> ValidationScore | ReturnScore | None:
@@ -188,3 +171,75 @@ def validate_foreign(run: Path, checkpoint: str, env_steps: int, seeds: Sequence
         returns = foreign.episode_returns(run, checkpoint, tuple(seeds))
     s = foreign.return_summary(returns)
     return ReturnScore(int(env_steps), s["episodes"], s["mean_return"], s["std_return"], round(time.perf_counter() - t, 2))
+
+
+class Validator:
+    """Validates the policy every ``eval_every`` env steps and keeps the best one as ``RUN/best``."""
+
+    def __init__(self, out: Path, opts: TrainOptions, curve: CurveWriter, state: dict[str, Any], step: int) -> None:
+        check_validation_options(opts)
+        self.out, self.every, self.curve = out, opts.eval_every, curve
+        self.foreign = opts.env_id is not None  # validated by its mean return on foreign.FOREIGN_VALIDATION_SEEDS
+        self.tracks = check_val_tracks(opts.val_tracks) if self.every and not self.foreign else ()
+        self.max_seconds = opts.val_max_seconds
+        self.best: ValidationScore | ReturnScore | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
+        self.total_s = float(state.get("validation_s", 0.0))
+        self.session_s = 0.0
+        self.last_at = int(state.get("validated_at", -1))
+        self.next_at = (step // self.every + 1) * self.every if self.every else math.inf
+        shutil.rmtree(out / CANDIDATE_DIR, ignore_errors=True)  # left by an interrupted validation
+
+    def due(self, step: int) -> bool:
+        return step >= self.next_at
+
+    def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> ValidationScore | ReturnScore:
+        """Save the policy with ``save_candidate(folder)``, grade it, promote it if it is the best so far."""
+        self.next_at = (step // self.every + 1) * self.every
+        cand = self.out / CANDIDATE_DIR
+        shutil.rmtree(cand, ignore_errors=True)
+        cand.mkdir()
+        save_candidate(cand)
+        score: ValidationScore | ReturnScore
+        if self.foreign:
+            score = validate_foreign(self.out, CANDIDATE_DIR, step, foreign.FOREIGN_VALIDATION_SEEDS)
+        else:
+            score = validate(self.out, CANDIDATE_DIR, step, self.tracks, self.max_seconds)
+        is_best = score.beats(self.best)
+        if is_best:
+            promote(self.out, cand, score)
+            self.best = score
+        else:
+            shutil.rmtree(cand, ignore_errors=True)
+        self.total_s += score.eval_s
+        self.session_s += score.eval_s
+        self.last_at = step
+        row: dict[str, Any] = {"env_steps": step, "wall_s": round(wall_s, 2), "val_best": int(is_best)}
+        if isinstance(score, ReturnScore):
+            row.update(val_laps=score.episodes, val_return=score.mean_return)
+            text = f"mean return {score.mean_return:.1f} ± {score.std_return:.1f} over {score.episodes} episodes"
+        else:
+            row.update(
+                val_clean_laps=score.clean_laps,
+                val_laps=score.tracks,
+                val_autonomy_pct=score.autonomy_pct,
+                val_rmse_m=score.lateral_rmse_m,
+                val_mph=score.mean_speed_mph,
+            )
+            text = (
+                f"{score.clean_laps}/{score.tracks} clean laps, autonomy {score.autonomy_pct:.1f} %, "
+                f"RMSE {score.lateral_rmse_m:.3f} m, {score.mean_speed_mph:.1f} mph"
+            )
+        self.curve.add(row)
+        if log is not None:
+            log(f"validation at {step:,} steps: {text} ({score.eval_s:.0f} s)" + ("  -> best" if is_best else ""))
+        return score
+
+    def state(self) -> dict[str, Any]:
+        return {"validation_s": self.total_s, "validated_at": self.last_at}
+
+    def postfix(self) -> str:
+        b = self.best
+        if b is None:
+            return ""
+        what = f"{b.mean_return:.0f}" if isinstance(b, ReturnScore) else f"{b.clean_laps}/{b.tracks}"
+        return f"  best {what} @{b.env_steps // 1000}k"
