@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from drivelab.cli.common import track_range
-from drivelab.rl.validate import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
+from drivelab.rl.options import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -87,7 +87,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from drivelab.rl.agents import agent_spec
-    from drivelab.rl.train import TrainOptions, train
+    from drivelab.rl.options import TrainOptions
+    from drivelab.rl.train import train
 
     agent_spec(args.agent)  # a bad name fails before anything is built
     state = train(
@@ -143,7 +144,7 @@ def _score(args: argparse.Namespace) -> int:
     from drivelab.errors import ConfigError
     from drivelab.rl.agents import check_positive_int
     from drivelab.rl.foreign import FOREIGN_TEST_SEED, score
-    from drivelab.rl.pilot import run_and_checkpoint
+    from drivelab.rl.runfolder import run_and_checkpoint
 
     run, checkpoint = run_and_checkpoint(args.run)
     first = FOREIGN_TEST_SEED if args.first_seed is None else args.first_seed
