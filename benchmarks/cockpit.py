@@ -14,7 +14,10 @@ the page, then measures:
   and bytes per step for JPEG at three qualities, WebP and PNG (what "as JPEG or whatever measures
   best" was chosen on).
 
-    python benchmarks/cockpit.py [--seconds 10] [--presses 40] [--json out.json]
+    python benchmarks/cockpit.py [--seconds 10] [--presses 40] [--json out.json] [--screenshot docs/images/cockpit.png]
+
+``--screenshot`` ends with the README's picture: ``expert-avoid`` in autonomous mode passing a stopped car on
+held-out track 10021, chosen through the page's own form and buttons, captured while the warning is on.
 """
 
 from __future__ import annotations
@@ -110,11 +113,40 @@ def codecs(repeats: int = 30) -> dict[str, dict[str, float]]:
     return out
 
 
+def screenshot(browser, path: str) -> None:
+    """The page as a person sets it up: a held-out track with a stopped car, expert-avoid driving, the warning on."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.select import Select
+
+    if browser.execute_script("return window.cockpit.telemetry.recording"):
+        ActionChains(browser).send_keys("r").perform()
+    track = browser.find_element(By.ID, "w-track")
+    track.clear()
+    track.send_keys("10021")
+    Select(browser.find_element(By.ID, "w-scenario")).select_by_value("stopped_car")
+    seed = browser.find_element(By.ID, "w-seed")
+    seed.clear()
+    seed.send_keys("10000")
+    browser.find_element(By.ID, "btn-load").click()
+    while browser.execute_script("return window.cockpit.telemetry.track") != 10021:
+        time.sleep(0.1)
+    Select(browser.find_element(By.ID, "pilot")).select_by_value("expert-avoid")
+    browser.find_element(By.ID, "btn-autonomous").click()
+    deadline = time.monotonic() + 120
+    while browser.execute_script("return window.cockpit.telemetry.warning") == "clear" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.6)  # into the pass
+    browser.save_screenshot(path)
+    print(f"wrote {path}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="length of each measuring window")
     ap.add_argument("--presses", type=int, default=40)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--screenshot", default=None, metavar="PNG", help="end with a screenshot of a warned pass")
     args = ap.parse_args()
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.keys import Keys
@@ -174,6 +206,8 @@ def main() -> None:
             slope = np.polyfit(list(per_viewers), [v["server_cpu_pct"] for v in per_viewers.values()], 1)[0]
             out["extra_viewers"] = per_viewers
             out["server_cpu_pct_per_viewer"] = round(float(slope), 2)
+            if args.screenshot:
+                screenshot(browser, args.screenshot)
         finally:
             browser.quit()
             proc.terminate()
