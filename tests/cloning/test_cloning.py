@@ -5,11 +5,13 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from datetime import datetime
 
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from drivelab.cloning.model import PilotNet, parameter_count
 from drivelab.cloning.pilot import IncompatibleModelError, ModelPilot, SteeringModel
@@ -131,6 +133,21 @@ def test_resume_continues_epochs_and_history(data, tmp_path):
     assert np.allclose(res.train_mse, straight.train_mse, rtol=1e-4)  # resuming changes nothing
     with pytest.raises(ValueError, match="other training settings"):
         train([data], out, TrainConfig(epochs=3, batch=16, workers=0), resume=True, progress=False, log_fn=lambda m: None)
+
+
+def test_the_frame_cache_gives_the_same_weights_bit_for_bit(data, tmp_path, monkeypatch):
+    from drivelab.data import dataset
+
+    cfg = TrainConfig(epochs=1, batch=32, workers=0, cache=False)
+    train([data], tmp_path / "decoded", cfg, progress=False, log_fn=lambda m: None)
+
+    def no_decoding(path):
+        raise AssertionError(f"{path} decoded per sample despite the cache")
+
+    monkeypatch.setattr(dataset, "read_rgb", no_decoding)  # every frame from the cache
+    train([data], tmp_path / "cached", replace(cfg, cache=True), progress=False, log_fn=lambda m: None)
+    decoded, cached = (load_file(str(tmp_path / m / "model.safetensors")) for m in ("decoded", "cached"))
+    assert decoded.keys() == cached.keys() and all(torch.equal(decoded[k], cached[k]) for k in decoded)
 
 
 def test_kill_9_during_training_resumes_from_last_epoch(data, tmp_path):

@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--side-correction", default="geometric", help="'geometric' (NVIDIA's 2 s rule, default) or a fixed value like 0.2")
     p.add_argument("--workers", type=int, default=None, help="data loader processes")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last completed epoch")
+    p.add_argument("--no-cache", action="store_true", help="decode JPEGs per sample instead of once into .drivelab_cache/ beside each log")
     p.set_defaults(handler=cmd_train)
 
 
@@ -50,6 +51,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         label=args.label,
         throttle=args.throttle,
         augment=augment_from_args(args.side_correction),
+        cache=not args.no_cache,
     )
     res = train(args.data, args.out, cfg, resume=args.resume)
     print(

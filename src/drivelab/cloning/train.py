@@ -28,7 +28,8 @@ from drivelab._io import atomic_write_text
 from drivelab.cloning.card import CARD_NAME, MODEL_FORMAT, MODEL_FORMAT_VERSION, WEIGHTS_NAME, ModelCard
 from drivelab.cloning.model import PilotNet, parameter_count
 from drivelab.data.augment import AugmentConfig
-from drivelab.data.dataset import DrivingDataset, SampleSpec, make_loader, split_by_row
+from drivelab.data.dataset import DrivingDataset, SampleSpec, cameras_read, make_loader, split_by_row
+from drivelab.data.frame_cache import cache_frames
 from drivelab.data.preprocess import PreprocessConfig
 from drivelab.data.reader import DrivingLog, read_logs
 from drivelab.data.udacity import read_json_object
@@ -48,6 +49,7 @@ class TrainConfig:
     balance: float | None = None  #: keep only this fraction of near-zero-steering rows
     workers: int | None = None  #: loader processes (default: leave one core to training)
     threads: int | None = None  #: torch threads (default: torch's)
+    cache: bool = True  #: decode each log's frames once into a cache beside it (drivelab.data.frame_cache)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
 
@@ -65,7 +67,7 @@ class TrainConfig:
     def resume_key(self) -> dict:
         """The settings a resumed run must share with the interrupted one."""
         d = asdict(self)
-        for k in ("epochs", "patience", "workers", "threads"):
+        for k in ("epochs", "patience", "workers", "threads", "cache"):
             d.pop(k)
         return json.loads(json.dumps(d))
 
@@ -139,6 +141,7 @@ def train(
         torch.set_num_threads(cfg.threads)
 
     log = read_logs(list(data))
+    frames = cache_frames(log, cameras_read(log, cfg.augment), progress) if cfg.cache else None  # of whole logs: before any subset
     if cfg.balance is not None:
         from drivelab.data.analysis import balance_zero_steering
 
@@ -150,8 +153,8 @@ def train(
     if len(tr_idx) == 0:
         raise ValueError(f"no training rows left after a validation split of {cfg.val}; record more data or lower --val")
     spec = SampleSpec(preprocess=cfg.preprocess, label=cfg.label, throttle=cfg.throttle)
-    train_ds = DrivingDataset(log.subset(tr_idx), spec, augment=cfg.augment, seed=cfg.seed)
-    val_ds = DrivingDataset(log.subset(va_idx), spec, augment=None) if len(va_idx) else None
+    train_ds = DrivingDataset(log.subset(tr_idx), spec, augment=cfg.augment, seed=cfg.seed, frames=frames)
+    val_ds = DrivingDataset(log.subset(va_idx), spec, augment=None, frames=frames) if len(va_idx) else None
     workers = cfg.workers if cfg.workers is not None else min(2, max(1, (os.cpu_count() or 2) - 1))
 
     torch.manual_seed(cfg.seed)

@@ -4,7 +4,9 @@ Each sample is (image uint8 CHW 66×200 in the preprocessing colour space, label
 Augmentation randomness comes from ``Generator([seed, epoch, index])``, so a sample does not
 depend on which worker made it, and the same seed gives the same epoch. The epoch travels in
 the index (``epoch * len + row``, from :class:`EpochSampler`), since persistent workers hold
-their own copy of the dataset.
+their own copy of the dataset. Frames come from a :class:`~drivelab.data.frame_cache.FrameCache`
+when one is given (decoded once per log), else from the JPEG files (decoded per sample); both give
+the same samples.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from drivelab.data.augment import AugmentConfig, Augmenter, rig_cameras
+from drivelab.data.frame_cache import FrameCache
 from drivelab.data.preprocess import PreprocessConfig, preprocess, read_rgb
 from drivelab.data.reader import DrivingLog
 from drivelab.data.udacity import IMAGE_COLUMNS
@@ -33,10 +36,20 @@ class SampleSpec:
 
 
 class DrivingDataset(Dataset):
-    """Rows of a log as training samples; ``augment=None`` gives plain center frames (validation)."""
+    """Rows of a log as training samples; ``augment=None`` gives plain center frames (validation).
 
-    def __init__(self, log: DrivingLog, spec: SampleSpec | None = None, augment: AugmentConfig | None = None, seed: int = 0) -> None:
-        self.log, self.spec, self.seed = log, spec or SampleSpec(), seed
+    ``frames``: cached frames of the log this one is a subset of (:func:`~drivelab.data.frame_cache.cache_frames`).
+    """
+
+    def __init__(
+        self,
+        log: DrivingLog,
+        spec: SampleSpec | None = None,
+        augment: AugmentConfig | None = None,
+        seed: int = 0,
+        frames: FrameCache | None = None,
+    ) -> None:
+        self.log, self.spec, self.seed, self.frames = log, spec or SampleSpec(), seed, frames
         self.epoch = 0
         self.augmenter = Augmenter(augment, rig_cameras(log.recording)) if augment is not None else None
         self.geometry = SteeringGeometry()
@@ -56,12 +69,17 @@ class DrivingDataset(Dataset):
         if self.augmenter is not None:
             rng = np.random.default_rng([self.seed, self.epoch if epoch is None else epoch, int(i)])
             cam = self.augmenter.choose_camera(available, rng)
-            x, steering = self.augmenter(read_rgb(self._paths[cam][i]), cam, steering, float(log.speed_mph[i]), rng, self.spec.preprocess)
+            x, steering = self.augmenter(self.frame(cam, i), cam, steering, float(log.speed_mph[i]), rng, self.spec.preprocess)
         else:
             cam = "center" if "center" in available else available[0]
-            x = preprocess(read_rgb(self._paths[cam][i]), self.spec.preprocess)
+            x = preprocess(self.frame(cam, i), self.spec.preprocess)
         label = self.geometry.curvature(steering) if self.spec.label == "curvature" else steering
         return x, label, float(log.throttle[i])
+
+    def frame(self, camera: str, i: int) -> np.ndarray:
+        """Row i's full RGB frame of a camera: cached, or decoded from its file."""
+        cached = self.frames.frame(camera, int(self.log.source[i]), int(self.log.row[i])) if self.frames is not None else None
+        return cached if cached is not None else read_rgb(self._paths[camera][i])
 
     def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         epoch, i = divmod(int(k), len(self))
@@ -69,6 +87,16 @@ class DrivingDataset(Dataset):
         target = [label, throttle] if self.spec.throttle else [label]
         # (3, 66, 200) as a view of the HWC image: channels-last memory, which the convolutions prefer
         return torch.from_numpy(img).permute(2, 0, 1), torch.tensor(target, dtype=torch.float32)
+
+
+def cameras_read(log: DrivingLog, augment: AugmentConfig | None) -> list[str]:
+    """The camera columns whose frames the samples of ``log`` read, with ``augment`` (None: validation)."""
+    if augment is not None and augment.side_cameras:
+        return [c for c in IMAGE_COLUMNS if (log.images(c) != "").any()]
+    # Augmenter.choose_camera without side cameras: center, or a row's first camera where it has none
+    no_center = log.center == ""
+    firsts = {"left" if left else "right" for left in log.left[no_center]}
+    return [c for c in IMAGE_COLUMNS if (c == "center" and not no_center.all()) or c in firsts]
 
 
 class EpochSampler(Sampler[int]):
