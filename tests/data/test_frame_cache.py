@@ -15,6 +15,7 @@ from drivelab.data.dataset import DrivingDataset, cameras_read
 from drivelab.data.preprocess import read_rgb
 from drivelab.data.reader import read_log, read_logs
 from drivelab.driving.record import record
+from drivelab.errors import FileFormatError
 
 CAMERAS = ("center", "left", "right")
 
@@ -87,7 +88,7 @@ def test_an_interrupted_build_is_not_used(rec, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         fc.cache_frames(log, ["center"], progress=False)
     monkeypatch.undo()
-    assert not any((rec / fc.CACHE_DIR).iterdir())  # nothing half written is left
+    assert not [p for p in (rec / fc.CACHE_DIR).iterdir() if not p.name.endswith(".lock")]  # nothing half written is left
     # a build killed outright: frames under the final name, no header
     npy, _ = fc.cache_paths(rec / "driving_log.csv", "center")
     npy.write_bytes(b"\x93NUMPY half")
@@ -118,12 +119,20 @@ def test_a_folder_that_cannot_be_written_is_decoded_per_sample(rec):
     assert DrivingDataset(log, frames=cache)[0][0].shape == (3, 66, 200)
 
 
+def test_a_cache_rebuilt_by_another_run_is_not_read(rec):
+    log = read_log(rec)
+    cache = fc.cache_frames(log, ["center"], progress=False)
+    fc.cache_frames(log.subset(np.arange(len(log) - 1)), ["center"], progress=False)  # another run, on a log that changed
+    with pytest.raises(FileFormatError, match="rebuilt by another run"):
+        cache.frame("center", 0, int(log.row[0]))
+
+
 def test_several_logs_one_named_twice_and_foreign_paths(rec, tmp_path):
     other = shutil.copytree(rec, tmp_path / "other")
     text = (other / "driving_log.csv").read_text()
     (other / "driving_log.csv").write_text(re.sub(r"[^,\n]*/IMG/", lambda _: "C:\\Users\\x\\IMG\\", text))  # another machine's paths
     log = read_logs([rec, other, rec])
     cache = fc.cache_frames(log, ["center"], progress=False)
-    assert cache.files[(0, "center")][0] == cache.files[(2, "center")][0] != cache.files[(1, "center")][0]
+    assert cache.files[(0, "center")].path == cache.files[(2, "center")].path != cache.files[(1, "center")].path
     for i in (0, len(log) // 2, len(log) - 1):
         assert np.array_equal(cache.frame("center", int(log.source[i]), int(log.row[i])), read_rgb(log.center[i]))

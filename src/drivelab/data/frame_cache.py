@@ -23,7 +23,9 @@ taken from the training threads. The cache holds what a sample reads before any 
   cache. A build removes the old header, writes the frames under a temporary name, renames them and
   writes the header last: an interrupted build leaves no header, and the next run builds again. A
   header or frames file that cannot be read or does not match (damaged, foreign) is rebuilt, with a
-  warning naming the file.
+  warning naming the file. Runs that start on one log together take turns (a lock beside the cache,
+  POSIX only): the first builds, the others find it built. A run whose cache another run rebuilt
+  meanwhile (its log changed) stops with an error naming the file rather than read other frames.
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ import os
 import shutil
 import sys
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
@@ -57,15 +61,30 @@ class FrameCacheWarning(UserWarning):
     """A log's frames are decoded per sample instead of cached, or a damaged cache is rebuilt."""
 
 
+@dataclass(frozen=True)
+class CacheFile:
+    """A log's cached frames of one camera."""
+
+    path: Path
+    file_id: tuple[int, int]  #: (st_dev, st_ino) when it was checked: a rebuild by another run is another file
+    index_of_line: np.ndarray  #: frame index of each line number of the log, -1 where none
+
+    def map(self) -> np.ndarray:
+        frames = np.load(self.path, mmap_mode="r", allow_pickle=False)
+        st = os.stat(self.path)  # after mapping: a file replaced before or meanwhile is seen
+        if (st.st_dev, st.st_ino) != self.file_id:
+            raise FileFormatError(self.path, "rebuilt by another run while this one trained (its log changed); run this one again")
+        return frames
+
+
 class FrameCache:
     """The cached frames of a combined log's rows, per (log index, camera).
 
     Pickles as file names and row slots, so loader workers map the files themselves on first use.
     """
 
-    def __init__(self, files: dict[tuple[int, str], tuple[Path, np.ndarray]]) -> None:
-        #: (index into the log's ``logs``, camera) -> (frames file, frame index of each line number, -1: none)
-        self.files = files
+    def __init__(self, files: dict[tuple[int, str], CacheFile]) -> None:
+        self.files = files  #: by (index into the log's ``logs``, camera)
         self._mapped: dict[Path, np.ndarray] = {}
 
     def frame(self, camera: str, source: int, line: int) -> np.ndarray | None:
@@ -73,13 +92,12 @@ class FrameCache:
         entry = self.files.get((source, camera))
         if entry is None:
             return None
-        path, index_of_line = entry
-        k = int(index_of_line[line]) if line < len(index_of_line) else -1
+        k = int(entry.index_of_line[line]) if line < len(entry.index_of_line) else -1
         if k < 0:
             return None  # a row the cache was not built from: decoded instead, as without a cache
-        frames = self._mapped.get(path)
+        frames = self._mapped.get(entry.path)
         if frames is None:
-            frames = self._mapped[path] = np.load(path, mmap_mode="r", allow_pickle=False)
+            frames = self._mapped[entry.path] = entry.map()
         return np.asarray(frames[k])
 
     def __getstate__(self) -> dict:
@@ -92,8 +110,8 @@ def cache_frames(log: DrivingLog, cameras: Iterable[str], progress: bool = True)
     ``log`` as read (:func:`~drivelab.data.reader.read_logs`), before any subset: a cache holds
     a whole log. A log named twice (oversampled) shares one cache.
     """
-    files: dict[tuple[int, str], tuple[Path, np.ndarray]] = {}
-    opened: dict[tuple[Path, str], tuple[Path, np.ndarray] | None] = {}
+    files: dict[tuple[int, str], CacheFile] = {}
+    opened: dict[tuple[Path, str], CacheFile | None] = {}
     for source, log_path in enumerate(log.logs):
         rows = np.nonzero(log.source == source)[0]
         for camera in cameras:
@@ -123,17 +141,38 @@ def rows_fingerprint(lines: np.ndarray, paths: list[str]) -> str:
     return h.hexdigest()[:16]
 
 
-def _open_or_build(log_path: Path, camera: str, lines: np.ndarray, paths: list[str], progress: bool) -> tuple[Path, np.ndarray] | None:
-    """(frames file, frame index of each line number) of a log's camera, built if needed; None: decode per sample."""
+def _open_or_build(log_path: Path, camera: str, lines: np.ndarray, paths: list[str], progress: bool) -> CacheFile | None:
+    """A log's cached frames of one camera, built if needed; None: decode them per sample."""
     if not paths:
         return None
     npy, header = cache_paths(log_path, camera)
     fingerprint = rows_fingerprint(lines, paths)
-    if not _is_current(npy, header, fingerprint, camera, len(paths)) and not _build(log_path, camera, paths, fingerprint, progress):
-        return None
+    with _build_lock(npy):
+        if not _is_current(npy, header, fingerprint, camera, len(paths)) and not _build(log_path, camera, paths, fingerprint, progress):
+            return None
+        st = os.stat(npy)
     index_of_line = np.full(int(lines.max()) + 1, -1, np.int32)
     index_of_line[lines] = np.arange(len(lines), dtype=np.int32)
-    return npy, index_of_line
+    return CacheFile(npy, (st.st_dev, st.st_ino), index_of_line)
+
+
+@contextmanager
+def _build_lock(npy: Path) -> Iterator[None]:
+    """Held while a cache is checked and built: a second run on the same log waits, then finds it built."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: simultaneous first runs on one log are not serialised
+        yield
+        return
+    try:
+        npy.parent.mkdir(exist_ok=True)
+        lock = open(npy.with_name(f".{npy.name}.lock"), "a")  # closed below
+    except OSError:
+        yield  # a folder that cannot be written: nothing is built there
+        return
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 def _is_current(npy: Path, header_path: Path, fingerprint: str, camera: str, rows: int) -> bool:
@@ -158,7 +197,8 @@ def _is_current(npy: Path, header_path: Path, fingerprint: str, camera: str, row
     except (OSError, ValueError) as e:
         warnings.warn(f"{npy}: not a readable frames file ({e}); rebuilding the cache", FrameCacheWarning, stacklevel=4)
         return False
-    expected = (rows, *header.get("image_shape", ()))
+    image_shape = header.get("image_shape")
+    expected = (rows, *image_shape) if isinstance(image_shape, list) else (rows, "?")
     if frames.dtype != np.uint8 or frames.shape != expected or header.get("rows") != rows:
         warnings.warn(
             f"{npy}: {frames.shape} {frames.dtype} frames, where {header_path.name} and the log say {expected} uint8; rebuilding the cache",
@@ -193,6 +233,8 @@ def _build(log_path: Path, camera: str, paths: list[str], fingerprint: str, prog
     try:
         with f:
             odd = _write_frames(f, paths, first, f"caching {camera} frames of {log_path.parent.name}", progress)
+            f.flush()
+            os.fsync(f.fileno())  # on disk before the header names them, even across a power cut
         if odd is not None:
             warnings.warn(f"{odd}: a frame of another size than {paths[0]}'s {first.shape}; {fallback}", FrameCacheWarning, stacklevel=4)
             return False
