@@ -3,9 +3,12 @@
 In one run, interleaved rounds (so a noisy machine slows both alike) of
 (a) bare compute: training steps on a synthetic batch already in memory (batch 64, Adam,
     channels_last), and
-(b) the pipeline: the same steps fed by ``drivelab train``'s data loader over a recorded log
-    (JPEG decoding, augmentation, preprocessing in worker processes; workers already started).
-Target: (b) >= 80 % of (a).
+(b) the pipeline decoding JPEGs: the same steps fed by the data loader over a recorded log
+    (JPEG decoding, augmentation, preprocessing in worker processes; workers already started), and
+(c) the pipeline with the frame cache, as ``drivelab train`` runs it: frames decoded once into
+    ``.drivelab_cache/`` beside the log (built before the rounds), augmentation per sample, and
+(d) the same with no worker process (loading in the training process, between steps).
+Target: (c) >= 95 % of (a).
 
     python benchmarks/train_speed.py [--seconds 40] [--rounds 5] [--json out.json]
 """
@@ -33,7 +36,8 @@ def main() -> None:
 
     from drivelab.cloning.model import PilotNet
     from drivelab.data.augment import AugmentConfig
-    from drivelab.data.dataset import DrivingDataset, make_loader
+    from drivelab.data.dataset import DrivingDataset, cameras_read, make_loader
+    from drivelab.data.frame_cache import cache_frames
     from drivelab.data.reader import read_logs
     from drivelab.driving.record import record
 
@@ -48,41 +52,54 @@ def main() -> None:
 
     xs = torch.randint(0, 256, (64, 3, 66, 200), dtype=torch.uint8).to(memory_format=torch.channels_last)
     ys = torch.randn(64, 1)
-    bare, pipe = [], []
+    bare: list[float] = []
+    pipes: dict[str, list[float]] = {"decoded": [], "cached": [], "cached, in process": []}
     with tempfile.TemporaryDirectory() as tmp:
         record(tmp, [3], laps=None, seconds=args.seconds, noise_std=0.1, progress=False)
-        loader = make_loader(DrivingDataset(read_logs([tmp]), augment=AugmentConfig()), batch_size=64, workers=workers)
-        batches = iter(loader)
-        for _ in range(3):
-            step(*next(batches))
+        log = read_logs([tmp])
+        augment = AugmentConfig()
+        cache = cache_frames(log, cameras_read(log, augment), progress=False)
+        settings = {"decoded": (None, workers), "cached": (cache, workers), "cached, in process": (cache, 0)}
+        loaders = {
+            k: make_loader(DrivingDataset(log, augment=augment, frames=f), batch_size=64, workers=w) for k, (f, w) in settings.items()
+        }
+        batches = {k: iter(loader) for k, loader in loaders.items()}
+        for k in loaders:
+            for _ in range(3):
+                step(*next(batches[k]))
         for r in range(args.rounds):
             t = time.perf_counter()
             for _ in range(args.batches):
                 step(xs, ys)
             bare.append(64 * args.batches / (time.perf_counter() - t))
-            t = time.perf_counter()
-            n = 0
-            while n < args.batches:
-                try:
-                    x, y = next(batches)
-                except StopIteration:
-                    loader.sampler.set_epoch(r + 1)
-                    batches = iter(loader)
-                    continue
-                step(x, y)
-                n += 1
-            pipe.append(64 * args.batches / (time.perf_counter() - t))
-    b, p = statistics.median(bare), statistics.median(pipe)
-    print(f"\n{'what (median of rounds)':58s} {'samples/s':>10s}")
+            for k, loader in loaders.items():
+                t = time.perf_counter()
+                n = 0
+                while n < args.batches:
+                    try:
+                        x, y = next(batches[k])
+                    except StopIteration:
+                        loader.sampler.set_epoch(r + 1)
+                        batches[k] = iter(loader)
+                        continue
+                    step(x, y)
+                    n += 1
+                pipes[k].append(64 * args.batches / (time.perf_counter() - t))
+    b = statistics.median(bare)
+    p = {k: statistics.median(v) for k, v in pipes.items()}
+    print(f"\n{'what (median of rounds)':58s} {'samples/s':>10s} {'/ bare':>7s}")
     print(f"{'bare compute: synthetic batch in memory':58s} {b:10.0f}")
-    print(f"{f'pipeline: recorded log, augmented, {workers} loader worker(s)':58s} {p:10.0f}")
-    print(
-        f"pipeline / bare compute: {100 * p / b:.0f} % (target >= 80 %: {'met' if p >= 0.8 * b else 'NOT met'}); "
-        f"torch threads {torch.get_num_threads()}"
-    )
+    print(f"{f'pipeline: JPEGs decoded per sample, {workers} loader worker(s)':58s} {p['decoded']:10.0f} {100 * p['decoded'] / b:6.0f}%")
+    print(f"{f'pipeline: frame cache (drivelab train), {workers} worker(s)':58s} {p['cached']:10.0f} {100 * p['cached'] / b:6.0f}%")
+    in_process = p["cached, in process"]
+    print(f"{'pipeline: frame cache, 0 workers (in the training process)':58s} {in_process:10.0f} {100 * in_process / b:6.0f}%")
+    met = "met" if p["cached"] >= 0.95 * b else "NOT met"
+    print(f"frame cache / bare compute: target >= 95 %: {met}; torch threads {torch.get_num_threads()}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"bare_samples_per_s": bare, "pipeline_samples_per_s": pipe, "ratio": p / b, "workers": workers}, f, indent=2)
+            out = {"bare_samples_per_s": bare, "workers": workers}
+            out |= {"pipeline_samples_per_s": pipes, "ratio": {k: p[k] / b for k in p}}
+            json.dump(out, f, indent=2)
 
 
 if __name__ == "__main__":
