@@ -35,11 +35,40 @@ import time
 import numpy as np
 
 
+def _stat(pid: int) -> list[str]:
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()
+
+
 def cpu_s(pid: int) -> float:
     """User + system CPU time of a process, from /proc (Linux)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
+    fields = _stat(pid)
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def tree_cpu_s(root: int) -> float:
+    """CPU time of a process and all its descendants alive now (the browser's many processes)."""
+    parent = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                parent[int(name)] = int(_stat(int(name))[1])
+            except (OSError, IndexError):
+                continue
+    tree, grew = {root}, True
+    while grew:
+        grew = False
+        for pid, ppid in parent.items():
+            if ppid in tree and pid not in tree:
+                tree.add(pid)
+                grew = True
+    total = 0.0
+    for pid in tree:
+        try:
+            total += cpu_s(pid)
+        except OSError:
+            continue
+    return total
 
 
 def start_server(record_dir: str) -> tuple[subprocess.Popen, int]:
@@ -164,12 +193,14 @@ def main() -> None:
             ActionChains(browser).send_keys("r").perform()  # record, as a person would
             ActionChains(browser).key_down(Keys.ARROW_UP).perform()
             time.sleep(2.0)
-            f0, c0, t0 = browser.execute_script(js + ".frames"), cpu_s(proc.pid), time.monotonic()
+            browser_pid = browser.service.process.pid
+            f0, c0, b0, t0 = browser.execute_script(js + ".frames"), cpu_s(proc.pid), tree_cpu_s(browser_pid), time.monotonic()
             time.sleep(args.seconds)
-            f1, c1, t1 = browser.execute_script(js + ".frames"), cpu_s(proc.pid), time.monotonic()
+            f1, c1, b1, t1 = browser.execute_script(js + ".frames"), cpu_s(proc.pid), tree_cpu_s(browser_pid), time.monotonic()
             tel = browser.execute_script(js + ".telemetry")
             out["stream_frames_per_s"] = round((f1 - f0) / (t1 - t0), 2)
             out["server_cpu_one_tab_pct"] = round(100 * (c1 - c0) / (t1 - t0), 1)
+            out["browser_cpu_pct"] = round(100 * (b1 - b0) / (t1 - t0), 1)  # all of Chromium's processes
             out["recorded_frames"] = tel["recorded_frames"]
             assert tel["recording"], "the page did not start recording"
             ActionChains(browser).key_up(Keys.ARROW_UP).perform()

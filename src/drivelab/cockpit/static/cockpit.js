@@ -156,58 +156,75 @@ function drawMap(t) {
   c.beginPath(); c.arc(px, py, 5, 0, 2 * Math.PI); c.fill();
 }
 
-function bar(id, value, centered) {
-  const el = $(id);
-  if (centered) {
-    const v = Math.max(-1, Math.min(1, value));
-    el.style.left = (v < 0 ? 50 + v * 50 : 50) + "%";
-    el.style.width = Math.abs(v) * 50 + "%";
-  } else {
-    el.style.left = "0"; el.style.width = Math.max(0, Math.min(1, value)) * 100 + "%";
-  }
+// the page is redrawn 30 times a second: touch the DOM only where something changed
+const shown = new Map();
+function setText(id, text) {
+  if (shown.get(id) === text) return;
+  shown.set(id, text);
+  $(id).textContent = text;
 }
+function setClass(id, name) {
+  const key = id + "#class";
+  if (shown.get(key) === name) return;
+  shown.set(key, name);
+  $(id).className = name;
+}
+
+function bar(id, value, centered) {
+  const v = centered ? Math.max(-1, Math.min(1, value)) : Math.max(0, Math.min(1, value));
+  const key = id + "#bar";
+  if (shown.get(key) === v) return;
+  shown.set(key, v);
+  const el = $(id);
+  el.style.left = centered ? (v < 0 ? 50 + v * 50 : 50) + "%" : "0";
+  el.style.width = Math.abs(v) * (centered ? 50 : 100) + "%";
+}
+
+const sign = (x, digits) => (x >= 0 ? "+" : "") + x.toFixed(digits);
+const MODES = { training: "training mode", autonomous: "autonomous: ", taken_over: "taken over from " };
 
 function showTelemetry(t) {
   cockpit.telemetry = t;
-  $("t-speed").textContent = t.speed_mph.toFixed(1);
-  $("t-steering").textContent = (t.steering >= 0 ? "+" : "") + t.steering.toFixed(3);
-  $("t-throttle").textContent = t.throttle.toFixed(2);
-  $("t-brake").textContent = t.brake.toFixed(2);
+  const driver = cockpit.role === "driver";
+  setText("t-speed", t.speed_mph.toFixed(1));
+  setText("t-steering", sign(t.steering, 3));
+  setText("t-throttle", t.throttle.toFixed(2));
+  setText("t-brake", t.brake.toFixed(2));
   bar("b-steering", t.steering, true); bar("b-throttle", t.throttle); bar("b-brake", t.brake);
-  $("t-lap").textContent = t.lap;
-  $("t-laptime").textContent = t.lap_time_s.toFixed(1);
-  $("t-lastlap").textContent = t.last_lap_s !== null ? "last " + t.last_lap_s.toFixed(1) + " s" : "";
-  $("t-offset").textContent = (t.lateral_offset_m >= 0 ? "+" : "") + t.lateral_offset_m.toFixed(2);
-  $("t-heading").textContent = (t.heading_error_deg >= 0 ? "+" : "") + t.heading_error_deg.toFixed(1);
-  const warn = $("t-warning");
-  warn.textContent = t.warning;
-  warn.className = "badge " + ({ clear: "on", warning: "warn", stop: "stop" }[t.warning] || "");
-  $("t-obstacle").textContent = t.obstacle_m !== null ? `obstacle ${t.obstacle_m.toFixed(1)} m` : "";
-  $("t-autonomy").textContent = t.autonomy_pct !== null ? t.autonomy_pct.toFixed(1) + " %" : "–";
-  $("t-interventions").textContent = `${t.interventions} safety-driver, ${t.takeovers} take-over${t.takeovers === 1 ? "" : "s"} in ${t.autonomous_s.toFixed(0)} s`;
-  $("t-time").textContent = t.t.toFixed(1);
-  $("t-track").textContent = t.track;
-  $("t-scenario").textContent = t.scenario;
-  $("mode").textContent = { training: "training mode", autonomous: "autonomous: " + t.pilot, taken_over: "taken over from " + t.pilot }[t.mode];
-  $("mode").className = "badge " + (t.mode === "autonomous" ? "on" : t.mode === "taken_over" ? "warn" : "");
-  $("btn-training").classList.toggle("active", t.mode === "training");
-  $("btn-autonomous").classList.toggle("active", t.mode !== "training");
-  $("btn-takeover").textContent = t.mode === "taken_over" ? "Hand back" : "Take over";
-  $("btn-takeover").disabled = cockpit.role !== "driver" || t.mode === "training";
-  $("btn-record").textContent = t.recording ? "■ Stop recording" : "● Record";
-  $("btn-record").classList.toggle("recording", t.recording);
-  $("rec").textContent = t.recording ? `recording ${t.recorded_frames} frames` : "not recording";
-  $("rec").className = "badge " + (t.recording ? "rec" : "off");
-  $("record-info").textContent = "log: " + t.record_dir + "/driving_log.csv";
-  $("paused").classList.toggle("hidden", !t.paused);
-  $("btn-pause").textContent = t.paused ? "Resume" : "Pause";
-  if (document.activeElement !== $("pilot")) $("pilot").value = t.pilot;
+  setText("t-lap", String(t.lap));
+  setText("t-laptime", t.lap_time_s.toFixed(1));
+  setText("t-lastlap", t.last_lap_s !== null ? "last " + t.last_lap_s.toFixed(1) + " s" : "");
+  setText("t-offset", sign(t.lateral_offset_m, 2));
+  setText("t-heading", sign(t.heading_error_deg, 1));
+  setText("t-warning", t.warning);
+  setClass("t-warning", "badge " + ({ clear: "on", warning: "warn", stop: "stop" }[t.warning] || ""));
+  setText("t-obstacle", t.obstacle_m !== null ? `obstacle ${t.obstacle_m.toFixed(1)} m` : "");
+  setText("t-autonomy", t.autonomy_pct !== null ? t.autonomy_pct.toFixed(1) + " %" : "–");
+  setText("t-interventions", `${t.interventions} safety-driver, ${t.takeovers} take-over${t.takeovers === 1 ? "" : "s"} in ${t.autonomous_s.toFixed(0)} s`);
+  setText("t-time", t.t.toFixed(1));
+  setText("t-track", String(t.track));
+  setText("t-scenario", t.scenario);
+  setText("mode", MODES[t.mode] + (t.mode === "training" ? "" : t.pilot));
+  setClass("mode", "badge " + (t.mode === "autonomous" ? "on" : t.mode === "taken_over" ? "warn" : ""));
+  setClass("btn-training", t.mode === "training" ? "active" : "");
+  setClass("btn-autonomous", t.mode !== "training" ? "active" : "");
+  setText("btn-takeover", t.mode === "taken_over" ? "Hand back" : "Take over");
+  $("btn-takeover").disabled = !driver || t.mode === "training";
+  setText("btn-record", t.recording ? "■ Stop recording" : "● Record");
+  setClass("btn-record", t.recording ? "recording" : "");
+  setText("rec", t.recording ? `recording ${t.recorded_frames} frames` : "not recording");
+  setClass("rec", "badge " + (t.recording ? "rec" : "off"));
+  setText("record-info", "log: " + t.record_dir + "/driving_log.csv");
+  setClass("paused", "badge warn" + (t.paused ? "" : " hidden"));
+  setText("btn-pause", t.paused ? "Resume" : "Pause");
+  if (document.activeElement !== $("pilot") && $("pilot").value !== t.pilot) $("pilot").value = t.pilot;
   drawMap(t);
 }
 
+const utf8 = new TextDecoder();
 async function onFrame(buffer) {
   const n = new DataView(buffer).getUint32(0, true);
-  const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 4, n)));
+  const header = JSON.parse(utf8.decode(new Uint8Array(buffer, 4, n)));
   let at = 4 + n;
   const draws = [];
   for (const [name, size] of header.images) {
@@ -227,7 +244,7 @@ async function onFrame(buffer) {
   fpsCount++;
   if (now - fpsStart >= 1000) {
     cockpit.fps = (fpsCount * 1000) / (now - fpsStart);
-    $("fps").textContent = cockpit.fps.toFixed(0) + " frames/s";
+    setText("fps", cockpit.fps.toFixed(0) + " frames/s");
     fpsCount = 0; fpsStart = now;
   }
 }
