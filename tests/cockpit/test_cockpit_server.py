@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -69,6 +70,19 @@ def test_a_websocket_opened_by_another_sites_page_is_refused(server):
     assert e.value.response.status_code == 403
     with connect(ws_url(server), origin=f"http://127.0.0.1:{server.port}") as ws:  # the cockpit's own page
         assert next_text(ws, "hello")["role"] == "driver"
+    # a site whose name was rebound to 127.0.0.1 asks for its own name: refused, page and websocket alike
+    rebound = urllib.request.Request(server.url, headers={"Host": f"attacker.example:{server.port}"})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(rebound, timeout=5)
+    e.value.close()
+    assert e.value.code == 403
+    handshake = (
+        f"GET /ws HTTP/1.1\r\nHost: attacker.example:{server.port}\r\nOrigin: http://attacker.example:{server.port}\r\n"
+        "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+    )
+    with socket.create_connection(("127.0.0.1", server.port), timeout=5) as sock:
+        sock.sendall(handshake.encode())
+        assert sock.recv(100).startswith(b"HTTP/1.1 403")
 
 
 def test_one_tab_drives_the_others_watch_and_the_next_drives_when_it_goes(server):

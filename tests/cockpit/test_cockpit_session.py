@@ -168,9 +168,12 @@ def test_the_safety_driver_intervenes_only_under_the_pilot_and_a_failing_pilot_h
     drive(s, 8.0)
     assert s.interventions >= 1 and s.telemetry()["interventions"] == s.interventions
     assert abs(s.loop.gt.lateral_offset_m) < 1.0 + 0.2  # put back on the lane each time
+    s.handle(p.Record(True))
+    drive(s, 0.2)
     s.autopilot = _Broken()
     drive(s, 0.2)
-    assert s.mode is Mode.TRAINING and any("no weights" in n for n in s.notices)
+    assert s.mode is Mode.TRAINING and s.paused and any("no weights" in n for n in s.notices)
+    assert s.recording is None and len(read_logs([tmp_path / "rec"], strict=True)) == 6  # finished, with what it had
     s.close()
 
 

@@ -11,7 +11,8 @@ The first tab to connect drives; the others watch (their commands are ignored, e
 they show) until the driving tab goes, when the longest-watching one drives. When the driving tab
 goes, the recording is finished and the person's hands let go; with nobody connected the clock
 stops. Malformed messages are logged once per kind and connection and ignored, never fatal. It
-binds to 127.0.0.1 unless told otherwise, and refuses websockets opened by pages of other origins.
+binds to 127.0.0.1 unless told otherwise, refuses websockets opened by pages of other origins and,
+on loopback, requests for any other host name (a page whose name was rebound to 127.0.0.1).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from websockets.http11 import Request, Response
 from drivelab._net import is_loopback
 from drivelab.cockpit import protocol as p
 from drivelab.cockpit.manual import NEUTRAL
-from drivelab.cockpit.session import CockpitSession
+from drivelab.cockpit.session import TOPDOWN, CockpitSession
 from drivelab.errors import ConfigError
 
 log = logging.getLogger("drivelab.cockpit")
@@ -70,7 +71,7 @@ class _Viewer:
     def __init__(self, number: int, ws: ServerConnection) -> None:
         self.number, self.ws = number, ws
         self.peer = "{}:{}".format(*ws.remote_address[:2]) if ws.remote_address else "?"
-        self.views: tuple[str, ...] = ("center", "topdown")
+        self.views: tuple[str, ...] = ("center", TOPDOWN)
         self.frame: bytes | None = None  # the newest step not yet sent
         self.in_flight = 0  # frames sent and not yet drawn (the page says ``drawn``)
         self.texts: deque[str] = deque()
@@ -180,6 +181,14 @@ class CockpitServer:
     # --- HTTP: the page ------------------------------------------------------------------------
     def _http(self, connection: ServerConnection, request: Request) -> Response | None:
         path = urlsplit(request.path).path
+        hosts = request.headers.get_all("Host")
+        if len(hosts) != 1:
+            return connection.respond(HTTPStatus.BAD_REQUEST, "drivelab cockpit: a request needs exactly one Host header\n")
+        asked_for = urlsplit("//" + hosts[0]).hostname
+        if is_loopback(self.host) and (asked_for is None or not is_loopback(asked_for)):
+            # served on loopback, asked for by another name: a page whose name was rebound to 127.0.0.1 (DNS rebinding)
+            log.warning("refused a request for host %r (the cockpit serves loopback only)", asked_for)
+            return connection.respond(HTTPStatus.FORBIDDEN, "drivelab cockpit: served on loopback; open it as 127.0.0.1 or localhost\n")
         if path == "/ws":
             origin = request.headers.get("Origin")
             if origin is not None and urlsplit(origin).netloc != request.headers.get("Host"):
@@ -255,30 +264,15 @@ class CockpitServer:
 
     # --- the simulation thread ----------------------------------------------------------------
     def _simulate(self) -> None:
-        s = self.session
-        dt = s.sim.config.dt_s
+        dt = self.session.sim.config.dt_s
         next_t = time.perf_counter()
-        world_version = None
+        world_version: int | None = None
         while not self._halt.is_set():
             t0 = time.perf_counter()
-            texts: dict[int, list[str]] = {}
-            changed = self._apply_commands(texts)
-            absent = not self._viewers
-            step = None if absent else s.tick()
-            if s.world_version != world_version:
-                world_version = s.world_version
-                hello = self._hello()
-                for number in self._viewers:
-                    texts.setdefault(number, []).append(hello)
-                changed = True
-            for notice in s.notices:
-                for number in self._viewers:
-                    texts.setdefault(number, []).append(_json({"type": "notice", "message": notice}))
-            s.notices.clear()
-            frames = self._encode_frames() if (step is not None or changed) and self._viewers else {}
-            if (frames or texts) and self._loop is not None:
-                with contextlib.suppress(RuntimeError):  # the event loop closed: the server is stopping
-                    self._loop.call_soon_threadsafe(self._deliver, frames, texts)
+            try:
+                world_version = self._tick(world_version)
+            except Exception:  # noqa: BLE001 - the session already survives its own failures; this is the last net
+                log.exception("a tick of the cockpit failed")
             self.stats.ticks += 1
             now = time.perf_counter()
             self.stats.tick_s.append(now - t0)
@@ -291,19 +285,41 @@ class CockpitServer:
             if wait > 0:
                 self._halt.wait(wait)
 
+    def _tick(self, world_version: int | None) -> int:
+        """One tick: the commands, a step (none while nobody watches), and what each viewer is sent."""
+        s = self.session
+        texts: dict[int, list[str]] = {}
+        changed = self._apply_commands(texts)
+        step = s.tick() if self._viewers else None
+        if s.world_version != world_version:
+            hello = self._hello()
+            for number in self._viewers:
+                texts.setdefault(number, []).append(hello)
+            changed = True
+        for notice in s.notices:
+            for number in self._viewers:
+                texts.setdefault(number, []).append(_json({"type": "notice", "message": notice}))
+        s.notices.clear()
+        frames = self._encode_frames() if (step is not None or changed) and self._viewers else {}
+        if (frames or texts) and self._loop is not None:
+            with contextlib.suppress(RuntimeError):  # the event loop closed: the server is stopping
+                self._loop.call_soon_threadsafe(self._deliver, frames, texts)
+        return s.world_version
+
     def _apply_commands(self, texts: dict[int, list[str]]) -> bool:
-        """The commands that came in since the last tick, in order; True when the views or the roles changed."""
-        s, changed = self.session, False
+        """The commands that came in since the last tick, in order; True when something the viewers see changed."""
+        s, changed, views_changed = self.session, False, False
         while True:
             try:
                 number, command = self._commands.get_nowait()
             except queue.Empty:
-                return changed
+                break
+            changed = True
             if isinstance(command, _Joined):
                 texts.setdefault(number, []).append(self._hello(number))
-                changed = True
+                views_changed = True
             elif isinstance(command, _Left):
-                changed = True
+                views_changed = True
                 with self._lock:
                     self._viewers.pop(number, None)
                     if self._driver == number:
@@ -315,15 +331,14 @@ class CockpitServer:
                             texts.setdefault(self._driver, []).append(self._hello(self._driver))
             elif isinstance(command, p.View):
                 viewer = self._viewers.get(number)
-                known = set(s.cameras) | {"topdown"}
                 if viewer is not None:
-                    viewer.views = tuple(c for c in command.cameras if c in known)
-                changed = True
+                    viewer.views = tuple(c for c in command.cameras if c in {*s.cameras, TOPDOWN})
+                views_changed = True
             else:
                 s.handle(command)
-                changed = True
-            if changed:
-                s.set_views(sorted({c for viewer in self._viewers.values() for c in viewer.views}))
+        if views_changed:
+            s.set_views(sorted({c for viewer in self._viewers.values() for c in viewer.views}))
+        return changed
 
     def _hello(self, number: int | None = None) -> str:
         s = self.session

@@ -254,22 +254,36 @@ class CockpitSession:
 
     # --- stepping ---------------------------------------------------------------------------------
     def tick(self) -> Step | None:
-        """One simulator step, unless paused. A pilot that fails hands the car to the person, with a notice."""
+        """One simulator step, unless paused. Nothing that fails in a step ends the session: see :meth:`_failed`."""
         if self.paused:
             return None
         try:
             step = self.loop.step()
-        except Exception as e:  # noqa: BLE001 - a pilot that fails on a frame must not end the session
-            if self.mode is not Mode.AUTONOMOUS:
-                raise
-            self.notify(f"pilot {self.pilot_name} failed: {type(e).__name__}: {e}; back to training mode")
-            self._on_event(Event.TRAIN)
+        except Exception as e:  # noqa: BLE001 - a pilot or a part that fails on one step must not end the session
+            self._failed(e)
             return None
         if self.mode is Mode.AUTONOMOUS:
             self.autonomous_s += self.sim.config.dt_s
         self._trail.append((step.gt.x_m, step.gt.y_m))
         self.last_step = step
         return step
+
+    def _failed(self, error: Exception) -> None:
+        """A step failed (a pilot on a frame, the recorder on a full disk): the log is finished with the rows it has, the
+        person gets the car, the clock stops, and the page says what happened."""
+        log.error("the drive stopped", exc_info=error)
+        if self.recording is not None:
+            recorder, part = self.recording
+            self.recording = None
+            self.loop.parts.remove(part)
+            try:
+                recorder.close()
+            except Exception as e:  # noqa: BLE001 - the recorder's own failure: its log holds the rows written before it
+                self.notify(f"the recording to {self.config.record_dir} failed: {e.__cause__ or e}; its log holds the rows before")
+        if self.mode is not Mode.TRAINING:
+            self._on_event(Event.TRAIN)
+        self.paused = True
+        self.notify(f"the drive stopped: {type(error).__name__}: {error}; paused in training mode (P resumes)")
 
     def frames(self) -> dict[str, np.ndarray]:
         """The views the viewers asked for, of the car as it is now (after the last step)."""
