@@ -25,12 +25,9 @@ ignored, and the connection goes on; messages over ``max_size`` bytes close it (
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import secrets
-import signal
-import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -43,7 +40,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, ConnectionClosedError
 from websockets.http11 import Request, Response
 
-from drivelab._net import is_loopback
+from drivelab._net import ServerLife, is_loopback
 from drivelab.bridge import protocol as p
 from drivelab.driving.speed import speed_controller
 from drivelab.errors import ConfigError
@@ -112,7 +109,7 @@ class _Session:
         self.server.stats.problems[kind] += 1
 
 
-class BridgeServer:
+class BridgeServer(ServerLife):
     """Serves ``pilot`` to Udacity-simulator clients. ``start()`` runs it on a background thread (tests, benchmarks);
     ``run()`` blocks (the command line). ``status``: called with a one-line summary once a second while frames flow.
 
@@ -139,9 +136,8 @@ class BridgeServer:
         speed_controller(speed_control, speed_mph)  # validates
         if not (math.isfinite(speed_mph) and 0 < speed_mph <= 100):
             raise ConfigError(f"set speed must be in (0, 100] mph, got {speed_mph}")
-        if not 0 <= port <= 65535:
-            raise ConfigError(f"port must be in [0, 65535], got {port}")
-        self.pilot, self.host, self.port = pilot, host, port
+        super().__init__(host, port, "drivelab-bridge")
+        self.pilot = pilot
         self.speed_control, self.speed_mph = speed_control, speed_mph
         self.record_dir = record_dir
         self.status, self.status_interval_s = status, status_interval_s
@@ -151,52 +147,13 @@ class BridgeServer:
         self.recorder: DriveLogWriter | None = None
         self._window: list[tuple[float, float, float]] = []  # (latency_s, speed_mph, steering) in the current second
         self._window_start = time.monotonic()
-        self._thread: threading.Thread | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self.on_listening: Callable[[], None] | None = None  #: called once the socket is bound (``port`` is then known)
 
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}/socket.io/?EIO=4&transport=websocket"
 
-    # --- running ------------------------------------------------------------------------------
-    def run(self) -> None:
-        """Serve until Ctrl-C or SIGTERM, then close the connections and the recording cleanly."""
-        try:
-            asyncio.run(self._main(handle_signals=True))
-        except KeyboardInterrupt:
-            pass
-
-    def start(self, timeout_s: float = 10.0) -> BridgeServer:
-        """Serve on a background thread; returns once listening (``port`` then holds the bound port, also for port 0)."""
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), name="drivelab-bridge", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(timeout_s) or self._error is not None:
-            raise RuntimeError(f"the bridge server did not start on {self.host}:{self.port}") from self._error
-        return self
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        if self._loop is not None and self._stop is not None:
-            self._loop.call_soon_threadsafe(self._stop.set)
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-
-    def __enter__(self) -> BridgeServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    async def _main(self, handle_signals: bool = False) -> None:
-        self._loop, self._stop = asyncio.get_running_loop(), asyncio.Event()
-        if handle_signals:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # not on every platform
-                    self._loop.add_signal_handler(sig, self._stop.set)
+    async def _serve(self) -> None:
         if not is_loopback(self.host):
             log.warning("binding to %s, not loopback: anyone who can reach this port can connect and get the pilot's commands", self.host)
         if self.record_dir is not None:
@@ -217,14 +174,8 @@ class BridgeServer:
                 logger=_transport_log,
             ) as server:
                 self.port = server.sockets[0].getsockname()[1]
-                self._ready.set()
-                if self.on_listening is not None:
-                    self.on_listening()
+                self._listening()
                 await self._stop.wait()
-        except BaseException as e:
-            self._error = e
-            self._ready.set()
-            raise
         finally:
             if self.recorder is not None:
                 self.recorder.close()

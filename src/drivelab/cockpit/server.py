@@ -24,11 +24,9 @@ import itertools
 import json
 import logging
 import queue
-import signal
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from importlib import resources
@@ -41,7 +39,7 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from drivelab._net import is_loopback
+from drivelab._net import ServerLife, is_loopback
 from drivelab.cockpit import protocol as p
 from drivelab.cockpit.manual import NEUTRAL
 from drivelab.cockpit.session import TOPDOWN, CockpitSession
@@ -85,70 +83,28 @@ class _Viewer:
         stats.problems[kind] += 1
 
 
-class CockpitServer:
+class CockpitServer(ServerLife):
     """Serves ``session`` to browsers. ``start()`` runs it on background threads (tests, benchmarks); ``run()`` blocks."""
 
     def __init__(self, session: CockpitSession, host: str = "127.0.0.1", port: int = 8000, jpeg_quality: int = 80) -> None:
-        if not 0 <= port <= 65535:
-            raise ConfigError(f"port must be in [0, 65535], got {port}")
         if not 1 <= jpeg_quality <= 100:
             raise ConfigError(f"jpeg_quality must be in [1, 100], got {jpeg_quality}")
-        self.session, self.host, self.port, self.jpeg_quality = session, host, port, jpeg_quality
+        super().__init__(host, port, "drivelab-cockpit")
+        self.session, self.jpeg_quality = session, jpeg_quality
         self.stats = ServerStats()
         self._viewers: dict[int, _Viewer] = {}  # by number, in the order they came
         self._driver: int | None = None
         self._numbers = itertools.count(1)
         self._commands: queue.Queue[tuple[int, p.Command]] = queue.Queue()
         self._lock = threading.Lock()  # the viewers' table, shared by the event loop and the simulation thread
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
-        self._halt = threading.Event()
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._threads: list[threading.Thread] = []
-        self.on_listening: Callable[[], None] | None = None  #: called once the socket is bound (``port`` is then known)
+        self._halt = threading.Event()  # tells the simulation thread to end
 
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}/"
 
-    # --- running ----------------------------------------------------------------------------------
-    def run(self) -> None:
-        """Serve until Ctrl-C or SIGTERM; the recording is finished either way."""
-        try:
-            asyncio.run(self._main(handle_signals=True))
-        except KeyboardInterrupt:
-            pass
-
-    def start(self, timeout_s: float = 20.0) -> CockpitServer:
-        """Serve on background threads; returns once listening (``port`` then holds the bound port, also for port 0)."""
-        t = threading.Thread(target=lambda: asyncio.run(self._main()), name="drivelab-cockpit", daemon=True)
-        self._threads.append(t)
-        t.start()
-        if not self._ready.wait(timeout_s) or self._error is not None:
-            raise RuntimeError(f"the cockpit did not start on {self.host}:{self.port}") from self._error
-        return self
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        if self._loop is not None and self._stop is not None:
-            with contextlib.suppress(RuntimeError):  # the loop has already ended
-                self._loop.call_soon_threadsafe(self._stop.set)
-        for t in self._threads:
-            t.join(timeout_s)
-
-    def __enter__(self) -> CockpitServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    async def _main(self, handle_signals: bool = False) -> None:
-        self._loop, self._stop = asyncio.get_running_loop(), asyncio.Event()
-        if handle_signals:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                    self._loop.add_signal_handler(sig, self._stop.set)
+    async def _serve(self) -> None:
         if not is_loopback(self.host):
             log.warning("binding to %s, not loopback: anyone who can reach this port can drive the car and record", self.host)
         sim_thread = threading.Thread(target=self._simulate, name="drivelab-cockpit-sim", daemon=True)
@@ -164,14 +120,8 @@ class CockpitServer:
             ) as server:
                 self.port = server.sockets[0].getsockname()[1]
                 sim_thread.start()
-                self._ready.set()
-                if self.on_listening is not None:
-                    self.on_listening()
+                self._listening()
                 await self._stop.wait()
-        except BaseException as e:
-            self._error = e
-            self._ready.set()
-            raise
         finally:
             self._halt.set()
             if sim_thread.is_alive():
@@ -190,9 +140,9 @@ class CockpitServer:
             log.warning("refused a request for host %r (the cockpit serves loopback only)", asked_for)
             return connection.respond(HTTPStatus.FORBIDDEN, "drivelab cockpit: served on loopback; open it as 127.0.0.1 or localhost\n")
         if path == "/ws":
-            origin = request.headers.get("Origin")
-            if origin is not None and urlsplit(origin).netloc != request.headers.get("Host"):
-                log.warning("refused a websocket from a page of another origin (%s)", origin)
+            foreign = [o for o in request.headers.get_all("Origin") if urlsplit(o).netloc != hosts[0]]
+            if foreign:
+                log.warning("refused a websocket from a page of another origin (%s)", foreign[0])
                 return connection.respond(HTTPStatus.FORBIDDEN, "drivelab cockpit: only its own page may connect\n")
             return None  # the websocket handshake goes on
         if path not in STATIC:
