@@ -13,3 +13,17 @@ def sim3():
     from drivelab.sim.simulator import Simulator
 
     return Simulator(3)
+
+
+@pytest.fixture(scope="session")
+def model_dir(tmp_path_factory: pytest.TempPathFactory):
+    """PilotNet trained for one epoch on 6 s of expert driving, through the project's own commands (~10 s); shared by the
+    bridge and cockpit tests, trained once per run."""
+    from drivelab.cli import main
+
+    root = tmp_path_factory.mktemp("tiny_model")
+    assert (
+        main(["record", str(root / "data"), "--track", "0", "--seconds", "6", "--noise", "0.1", "--cameras", "center", "--no-scenery"]) == 0
+    )
+    assert main(["train", str(root / "data"), "--out", str(root / "model"), "--epochs", "1", "--workers", "0"]) == 0
+    return root / "model"

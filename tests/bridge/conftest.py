@@ -1,23 +1,10 @@
-"""Fixtures of the bridge tests: a real (tiny) trained PilotNet folder, real camera frames, a server on a free loopback port."""
+"""Fixtures of the bridge tests: the tiny PilotNet as a pilot (its folder: ``model_dir`` of tests/conftest.py), real camera frames, a server."""
 
 from __future__ import annotations
 
 import logging
 
 import pytest
-
-
-@pytest.fixture(scope="session")
-def model_dir(tmp_path_factory: pytest.TempPathFactory):
-    """PilotNet trained for one epoch on 6 s of expert driving, through the project's own commands (~10 s)."""
-    from drivelab.cli import main
-
-    root = tmp_path_factory.mktemp("bridge_model")
-    assert (
-        main(["record", str(root / "data"), "--track", "0", "--seconds", "6", "--noise", "0.1", "--cameras", "center", "--no-scenery"]) == 0
-    )
-    assert main(["train", str(root / "data"), "--out", str(root / "model"), "--epochs", "1", "--workers", "0"]) == 0
-    return root / "model"
 
 
 @pytest.fixture(scope="session")

@@ -215,3 +215,15 @@ def test_a_world_change_builds_the_named_track_and_scenario(tmp_path):
     assert s.sim.scenario.seed == 2 and len(s.sim.scenario.obstacles) >= 1
     assert s.hello()["world"]["scenario"] == "stopped_car"
     s.close()
+
+
+def test_a_model_folder_is_offered_and_drives_from_its_camera(tmp_path, model_dir):
+    s = session(tmp_path, pilots=(str(model_dir),), pilot=str(model_dir))
+    assert list(s.offer) == ["expert", "expert-avoid", model_dir.name] and s.pilot_name == model_dir.name
+    s.handle(p.ModeEvent(Event.ENGAGE))
+    drive(s, 3.0)
+    assert s.loop.gt.progress_m > 5  # it steered from the center camera: the drive loop rendered it for the pilot alone
+    assert s.telemetry()["pilot"] == model_dir.name
+    s.handle(p.ChoosePilot("expert"))
+    assert s.autopilot.cameras == () and s.mode is Mode.AUTONOMOUS
+    s.close()
