@@ -1,4 +1,4 @@
-"""Fixtures of the bridge tests: the tiny PilotNet as a pilot (its folder: ``model_dir`` of tests/conftest.py), real camera frames, a server."""
+"""Fixtures of the bridge tests: the tiny PilotNet as a pilot (its folder: tests/conftest.py's ``model_dir``), camera frames, a server."""
 
 from __future__ import annotations
 
