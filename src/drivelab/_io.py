@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
@@ -21,9 +25,19 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     os.replace(tmp, path)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | memoryview | np.ndarray) -> None:
+    """``data``: anything with the buffer protocol (an encoder's array is written without a copy).
+
+    Plain ``os`` calls, not ``open()``'s buffered file object: a recording writes a thousand images
+    per wall second, and the file object and path arithmetic cost more CPU than the write itself.
+    """
+    head, name = os.path.split(os.fspath(path))
+    tmp = os.path.join(head, f".{name}.tmp")
+    view = memoryview(data).cast("B")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+    try:
+        while view:  # a regular file takes it all at once, save on a signal or a full disk
+            view = view[os.write(fd, view) :]
+    finally:
+        os.close(fd)
     os.replace(tmp, path)

@@ -198,7 +198,7 @@ class Recorder:
 
     def _writer(self) -> None:
         params = [cv2.IMWRITE_JPEG_QUALITY, self.quality]
-        img_dir = self.out / IMG_DIR
+        img_dir = os.path.join(self.out, IMG_DIR)
         log_w, gt_w = csv.writer(self._log, lineterminator="\n"), csv.writer(self._gt, lineterminator="\n")
         while True:
             item = self._queue.get()
@@ -212,7 +212,7 @@ class Recorder:
                     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), params)
                     if not ok:
                         raise OSError(f"JPEG encoding failed for {names[cam]}")
-                    atomic_write_bytes(img_dir / names[cam], buf.tobytes())
+                    atomic_write_bytes(os.path.join(img_dir, names[cam]), buf)
                 gt_w.writerow(gt_row)
                 self._gt.flush()
                 if ob_row is not None and self._obstacles is not None:
