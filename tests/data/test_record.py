@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from datetime import datetime
 
 import cv2
@@ -16,6 +17,7 @@ from drivelab.data.reader import read_log
 from drivelab.driving.record import record
 from drivelab.sim.simulator import SimConfig
 from drivelab.sim.world import WorldConfig
+from drivelab.types import Controls
 
 NAME = re.compile(r"^(center|left|right)_\d{4}_\d{2}_\d{2}_\d{2}_\d{2}_\d{2}_\d{3}\.jpg$")
 
@@ -44,6 +46,8 @@ def test_log_is_udacity_format(recording):
         assert -1 <= steering <= 1 and 0 <= throttle <= 1 and 0 <= brake <= 1 and 0 <= speed <= 30
     assert len(names) == 3 * len(rows)  # unique file names
     assert "center_2026_01_02_03_04_05_000.jpg" in names and "center_2026_01_02_03_04_05_033.jpg" in names
+    centers = [os.path.basename(r[0]) for r in rows]
+    assert centers == sorted(centers)  # rows in the order of their frames
     assert ";" not in text and not re.search(r"\d,\d{3,}", text.replace("\n", " "))  # '.' decimals only
 
 
@@ -106,7 +110,8 @@ def test_unknown_camera_fails_before_writing(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def test_kill_9_leaves_a_valid_log_that_can_be_appended(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["kill-9", "ctrl-c"])
+def test_a_killed_recording_leaves_a_valid_log_that_can_be_appended(tmp_path, sig):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "drivelab", "record", str(out), "--track", "5", "--seconds", "600", "--no-scenery"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -117,7 +122,7 @@ def test_kill_9_leaves_a_valid_log_that_can_be_appended(tmp_path):
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the recording ended before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
+    os.kill(proc.pid, sig)
     proc.wait()
     log = read_log(out, strict=True)  # every completed row has complete images
     assert len(log) > 50
@@ -126,3 +131,64 @@ def test_kill_9_leaves_a_valid_log_that_can_be_appended(tmp_path):
     log2 = read_log(out, strict=True)
     assert len(log2) == n + 30
     assert not [p for p in (out / "IMG").iterdir() if p.name.endswith(".tmp")]  # no half-written leftovers
+
+
+def _plain_sim():
+    from drivelab.sim.simulator import Simulator
+
+    return Simulator(1, SimConfig(world=WorldConfig(scenery=False)))
+
+
+def test_a_writer_error_reaches_the_main_thread_and_no_row_names_a_missing_image(tmp_path, monkeypatch):
+    import drivelab.data.record as rec_mod
+
+    real_write, written = rec_mod.atomic_write_bytes, []
+
+    def write_until_the_disk_is_full(path, data):
+        if len(written) == 7:  # the third frame's second image
+            raise OSError(28, "No space left on device")
+        written.append(path)
+        real_write(path, data)
+
+    monkeypatch.setattr(rec_mod, "atomic_write_bytes", write_until_the_disk_is_full)
+    sim = _plain_sim()
+    rec = rec_mod.Recorder(tmp_path)
+    rec.start_track(sim, {})
+    c = Controls(0.0, 0.5, 0.0)
+    with pytest.raises(RuntimeError, match="recording to .* failed") as err:
+        for _ in range(30):  # the error shows at a later write, or at close
+            rec.write(sim, sim.step(0.5, 0.0, 0.0), sim.render(["center", "left", "right"]), c, c)
+        rec.close()
+    assert isinstance(err.value.__cause__, OSError)
+    with pytest.raises(RuntimeError):
+        rec.close()
+    assert len(read_log(tmp_path, strict=True)) == 2  # the third frame's images are not all there: no row for it
+
+
+def test_the_queue_bounds_memory_a_slow_disk_holds_the_drive_back(tmp_path, monkeypatch):
+    import threading
+
+    import drivelab.data.record as rec_mod
+
+    disk = threading.Event()
+    real_write = rec_mod.atomic_write_bytes
+    monkeypatch.setattr(rec_mod, "atomic_write_bytes", lambda path, data: (disk.wait(), real_write(path, data)))
+    sim = _plain_sim()
+    rec = rec_mod.Recorder(tmp_path, queue_size=4)
+    rec.start_track(sim, {})
+    c, gt, frames = Controls(0.0, 0.5, 0.0), sim.step(0.5, 0.0, 0.0), sim.render(["center", "left", "right"])
+    fed = []
+
+    def feed():
+        for k in range(20):
+            rec.write(sim, replace(gt, time_s=k / 30), frames, c, c)
+            fed.append(k)
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    time.sleep(0.5)
+    assert len(fed) <= 4 + 1  # the queue's frames, and the one the writer holds
+    disk.set()
+    feeder.join(10)
+    rec.close()
+    assert len(fed) == rec.rows == 20
