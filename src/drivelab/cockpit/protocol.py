@@ -18,9 +18,9 @@ others count only from the tab that drives.
 ==========  ==================================================================================
 
 Server → page: JSON text for ``hello`` (role, choices, the track map) and ``notice`` (a problem to
-show); one binary message per simulator step — a 4-byte little-endian length, a JSON header
-(``telemetry``, ``ack``, the image names and sizes), then the JPEG images back to back — so a frame
-and the telemetry it shows arrive together, as one message.
+show); one binary message per simulator step — a 4-byte little-endian length, a JSON header (the
+``telemetry``, whose ``ack`` is the last input its step applied, and the image names and sizes),
+then the JPEG images back to back — so a frame and the telemetry it shows arrive as one message.
 
 Flow control: at most :data:`FRAMES_IN_FLIGHT` frames are on their way to a viewer that has not
 said ``drawn`` for them; newer steps replace the frame waiting to go. A tab that decodes slower

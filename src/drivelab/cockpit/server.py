@@ -309,7 +309,7 @@ class CockpitServer(ServerLife):
             ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), params)
             if ok:
                 jpegs[name] = buf.tobytes()
-        header = {"type": "frame", "telemetry": s.telemetry(), "ack": s.ack, "sent_at": time.time()}
+        header = {"type": "frame", "telemetry": s.telemetry()}  # its ack: the input the step applied
         out, by_views = {}, {}
         for number, viewer in list(self._viewers.items()):
             key = viewer.views

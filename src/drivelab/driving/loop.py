@@ -211,14 +211,11 @@ class DriveLoop:
 
     def _stalled(self, window: int) -> bool:
         """Too little progress over the last ``window`` steps, with nothing in the way that the car should wait for."""
-        n, rule = self.index, self.intervention
+        n, rule, sim = self.index, self.intervention, self.sim
         assert rule is not None
         if self._progress_m[n] - self._progress_m[n - window] >= rule.stall_progress_m:
             return False
-        return (
-            nearest_in_path(self.sim.track, self.sim.scenario, self.gt, self.sim.config.vehicle, max_distance_m=rule.stall_blocked_m)
-            is None
-        )
+        return nearest_in_path(sim.track, sim.scenario, self.gt, sim.config.vehicle, max_distance_m=rule.stall_blocked_m) is None
 
     def add_part(self, part: Part) -> None:
         """A part that joins the drive now (it sees the steps from the next one on, with the cameras it asks for)."""

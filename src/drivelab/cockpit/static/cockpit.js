@@ -238,7 +238,7 @@ async function onFrame(buffer) {
   send({ type: "drawn" }); // the server sends the next frame only to a page that keeps up
   const now = performance.now();
   for (const [s, t0] of pressedAt) {
-    if (s <= header.ack) { cockpit.latencies_ms.push(now - t0); pressedAt.delete(s); }
+    if (s <= header.telemetry.ack) { cockpit.latencies_ms.push(now - t0); pressedAt.delete(s); }
   }
   cockpit.frames++;
   fpsCount++;
