@@ -215,7 +215,7 @@ def plot_trajectory(results: Sequence[DriveResult], path: str | os.PathLike[str]
     cfg = sim_config or SimConfig()
     main, others = results[0], results[1:]
     tr = Track.generate(main.track, cfg.track)
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = plt.subplots(figsize=(6, 6.3), layout="constrained")
     for off in (-tr.road_half_width_m, tr.road_half_width_m):
         edge = tr.point_at(tr.s_m, off)
         ax.plot(np.append(edge[:, 0], edge[0, 0]), np.append(edge[:, 1], edge[0, 1]), color="0.4", lw=0.8)
@@ -231,12 +231,11 @@ def plot_trajectory(results: Sequence[DriveResult], path: str | os.PathLike[str]
         fig.colorbar(lc, ax=ax, fraction=0.04, label=f"|d| (m) of {main.pilot}")
     if main.intervention_xy:
         p = np.array(main.intervention_xy)
-        ax.plot(p[:, 0], p[:, 1], "x", color="red", ms=9, mew=2, label=f"{len(p)} interventions")
+        ax.plot(p[:, 0], p[:, 1], "x", color="red", ms=9, mew=2, label=f"{len(p)} intervention{'s' if len(p) > 1 else ''}")
     ax.plot(*tr.lane_pose(0.0)[:2], "k>", ms=8, label="start")
     ax.set_aspect("equal")
-    ax.set_title(f"track {main.track}: {main.pilot}, autonomy {main.autonomy_pct:.1f} %")
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    ax.set_title(f"track {main.track}: {main.pilot}, autonomy {main.autonomy_pct:.1f} %", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=2, fontsize=8)  # under the map, not over the road
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -251,18 +250,20 @@ def plot_summary(evals: list[Evaluation], path: str | os.PathLike[str]) -> None:
     tracks = [r.track for r in evals[0].results]
     x = np.arange(len(tracks))
     w = 0.8 / len(evals)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(max(6.0, 0.45 * len(tracks) + 2), 6), sharex=True)
+    width_in = max(6.0, 0.45 * len(tracks) + 2)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(width_in, 6.5), sharex=True, layout="constrained")
     for k, e in enumerate(evals):
-        a1.bar(x + k * w, [r.autonomy_pct for r in e.results], w, label=f"{e.pilot} ({e.overall()['mean_track_autonomy_pct']:.1f} %)")
-        a2.bar(x + k * w, [r.rmse_offset_m for r in e.results], w, label=f"{e.pilot} ({e.overall()['lateral_rmse_m']:.3f} m)")
+        o = e.overall()
+        label = f"{e.pilot}: {o['mean_track_autonomy_pct']:.1f} %, {o['lateral_rmse_m']:.3f} m"
+        a1.bar(x + k * w, [r.autonomy_pct for r in e.results], w, label=label)
+        a2.bar(x + k * w, [r.rmse_offset_m for r in e.results], w)
     a1.set_ylabel("autonomy %")
     a1.set_ylim(0, 105)
     a2.set_ylabel("lateral RMSE (m)")
     a2.set_xticks(x + 0.4 - w / 2, [str(t) for t in tracks], rotation=60, fontsize=8)
     a2.set_xlabel("track")
-    a1.legend(fontsize=8, loc="lower left")
-    a2.legend(fontsize=8, loc="upper left")
-    a1.set_title("Closed-loop evaluation (NVIDIA autonomy, 1 m / off road / collision, 6 s each)")
-    fig.tight_layout()
+    # one legend under the plots, with each pilot's figures over all tracks: inside, it would cover bars
+    fig.legend(loc="outside lower center", ncol=max(1, min(len(evals), int(width_in // 3.5))), fontsize=8, title="over all tracks")
+    a1.set_title("Per track: autonomy (NVIDIA: 6 s per intervention) and lateral RMSE", fontsize=10)
     fig.savefig(path, dpi=100)
     plt.close(fig)
