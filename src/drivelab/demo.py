@@ -8,22 +8,51 @@ The RL stage (``rl_steps`` > 0) comes last, so every figure of the earlier stage
 it: DQN (``dqn-pre-cnn``) learns on the frozen trunk of the network this demo just cloned, keeps its
 best validated checkpoint (:mod:`drivelab.rl.validate`) and drives the same held-out tracks; the report
 compares cloning, RL and the expert in one table.
+
+What OUT holds::
+
+    data/  analysis/                 the expert's recording and its figures
+    pilots/pilotnet/                 the cloned PilotNet      } every pilot the demo trains: each is graded
+    pilots/dqn-pre-cnn/              the RL run (--rl-steps)  } again by ``drivelab evaluate OUT/pilots/NAME``
+    evaluation/                      evaluation.json, agv_evaluation.json, rl_evaluation.json (per track and run);
+                                     summary.png, worst_track_STEM.png (STEM: the pilot's folder name, or expert)
+    autonomous_lap.mp4  obstacle_avoided.mp4  report.html  demo.json
+
+``demo.json`` (paths relative to OUT; a figure that does not exist, e.g. no clearance without a pass, is null)::
+
+    {"config": {DemoConfig's fields}, "times_s": {stage: wall seconds},
+     "sections": {
+       "cloning": {"tracks": [...], "laps", "max_seconds", "evaluation": "evaluation/evaluation.json",
+                   "summary_plot": "evaluation/summary.png" (every pilot of the held-out tracks, RL's too), "video",
+                   "training": {"rows", "epochs_done", "best_epoch", "best_val_mse", "samples_per_s"},
+                   "pilots": [PILOT (the cloned model), PILOT (the expert)]},
+       "obstacles": {"track", "scenarios": [...], "scenario_seed", "evaluation", "video",     (with agv_scenarios)
+                     "pilots": [{"name", "folder", "overall": ScenarioEvaluation.overall()}, ...]},
+       "rl": {"agent", "description", "env_steps", "episodes", "train_wall_s", "validation_s",  (with rl_steps)
+              "best": the best validation or null, "checkpoint": "best" | "last", "evaluation",
+              "pilots": [PILOT (cloned), PILOT (RL), PILOT (expert)]}}}
+
+    PILOT = {"name", "folder": "pilots/NAME" or null (built in), "overall": Evaluation.overall() (autonomy_pct,
+             mean_track_autonomy_pct, interventions, clean_laps, lateral_rmse_m, max_abs_offset_m, mean_speed_mph, ...),
+             "worst_track": {"track", "autonomy_pct", "interventions", "lateral_rmse_m", "max_abs_offset_m", "plot"}}
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import json
-import math
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from drivelab.data.augment import AugmentConfig
+from drivelab.demo_report import SUMMARY_PLOT, DemoPilot, plot_pilots, write_report
 from drivelab.errors import ConfigError
 from drivelab.sim.world import WorldConfig
+
+if TYPE_CHECKING:
+    from drivelab.driving import Evaluation
 
 
 @dataclass(frozen=True)
@@ -129,7 +158,6 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
         drive,
         evaluate,
         pilot_spec,
-        plot_trajectory,
         record,
         table,
         write_json,
@@ -140,8 +168,9 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
-    for sub in ("data", "model", "analysis", "evaluation", "rl"):  # the demo's own folders start fresh
+    for sub in ("data", "analysis", PILOTS, "evaluation"):  # the demo's own folders start fresh
         shutil.rmtree(out / sub, ignore_errors=True)
+    model_dir = out / PILOTS / CLONED_PILOT
     n = 5 + bool(cfg.agv_scenarios) + bool(cfg.rl_steps)
 
     t = time.perf_counter()
@@ -168,23 +197,21 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     t = time.perf_counter()
     log(f"[3/{n}] training PilotNet for up to {cfg.epochs} epochs")
     tcfg = TrainConfig(epochs=cfg.epochs, patience=cfg.patience, seed=cfg.seed, augment=cfg.augment)
-    res = train([out / "data"], out / "model", tcfg, progress=progress, log_fn=lambda m: log("      " + m))
+    res = train([out / "data"], model_dir, tcfg, progress=progress, log_fn=lambda m: log("      " + m))
     times["train"] = time.perf_counter() - t
 
     t = time.perf_counter()
     log(f"[4/{n}] evaluating on held-out tracks {cfg.eval_tracks[0]}..{cfg.eval_tracks[-1]} at {cfg.drive_speed_mph} mph")
     options = PilotOptions(speed_mph=cfg.drive_speed_mph)
     evals = evaluate(
-        [pilot_spec(out / "model", options), pilot_spec("expert", options)],
+        [pilot_spec(model_dir, options), pilot_spec("expert", options)],
         list(cfg.eval_tracks),
         cfg.eval_laps,
         max_seconds=cfg.eval_max_seconds,
         progress=progress,
         jobs=cfg.jobs,
     )
-    (out / "evaluation").mkdir(parents=True, exist_ok=True)
-    for model_run, expert_run in zip(evals[0].results, evals[1].results, strict=False):
-        plot_trajectory([model_run, expert_run], out / "evaluation" / f"trajectory_track{model_run.track}.png")
+    _rename(evals[0], CLONED_LABEL)
     write_json(evals, out / "evaluation" / "evaluation.json")
     times["evaluate"] = time.perf_counter() - t
     log(table(evals))
@@ -193,7 +220,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     log(f"[5/{n}] filming an autonomous lap")
     track = cfg.eval_tracks[0]
     video = out / "autonomous_lap.mp4"
-    pilot = ModelPilot.load(out / "model", speed_mph=cfg.drive_speed_mph)
+    pilot = ModelPilot.load(model_dir, speed_mph=cfg.drive_speed_mph)
     vres = drive(
         Simulator(track), pilot, laps=1, max_seconds=cfg.video_seconds, parts=[ExpertLabelPart(), VideoPart(video)], progress=progress
     )
@@ -202,22 +229,79 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     agv = _agv_stage(out, cfg, 6, n, times, progress, log) if cfg.agv_scenarios else None
     rl = _rl_stage(out, cfg, n, times, progress, log) if cfg.rl_steps else None
 
+    t = time.perf_counter()
+    cloned = DemoPilot(CLONED_LABEL, _relative(model_dir, out), evals[0])
+    pilots = [cloned, *([DemoPilot(rl["name"], rl["folder"], rl["evaluation"])] if rl else []), DemoPilot("expert", None, evals[1])]
+    worst = plot_pilots(out, pilots)
+    times["plots"] = time.perf_counter() - t
     report = out / "report.html"
-    _write_report(report, cfg, rec, stats, figs, res, evals, vres, video.name, times, rl, agv)
-    summary = {"config": asdict(cfg), "times_s": times, "rows": rec["rows"], "evaluation": [e.to_json() for e in evals]}
-    if agv is not None:
-        from drivelab.driving.agv import json_clean
-
-        summary["agv"] = {e.pilot: json_clean(e.overall()) for e in agv["evals"]}
-    if rl is not None:
-        summary["rl"] = {k: v for k, v in rl.items() if k != "evaluation"} | {"evaluation": rl["evaluation"].to_json()}
+    write_report(report, cfg, DemoConfig(), rec, stats, figs, res, pilots, worst, vres, video.name, times, rl, agv)
+    summary = _summary(cfg, times, rec, res, pilots, worst, video.name, agv, rl)
     (out / "demo.json").write_text(json.dumps(summary, indent=2, default=str))
     log(f"done in {sum(times.values()):.0f} s: {report}")
     return report
 
 
-AGV_VIDEO = "obstacle_avoided.mp4"
+PILOTS = "pilots"  #: OUT/pilots/NAME: every pilot the demo trains, each gradable by ``drivelab evaluate OUT/pilots/NAME``
+CLONED_PILOT = "pilotnet"  #: the cloned model's folder name
 CLONED_LABEL = "cloned PilotNet (this demo)"
+
+
+def _relative(path: Path, out: Path) -> str:
+    return path.relative_to(out).as_posix()
+
+
+def _rename(evaluation: Evaluation, name: str) -> None:
+    """Name a pilot in its tables, plots and JSON: the evaluation and each of its drives."""
+    evaluation.pilot = name
+    for r in evaluation.results:
+        r.pilot = name
+
+
+def _summary(cfg: DemoConfig, times: dict, rec: dict, res, pilots: list[DemoPilot], worst: dict, video: str, agv, rl) -> dict:  # noqa: ANN001
+    """demo.json (its shape: the module docstring)."""
+
+    def entry(p: DemoPilot) -> dict:
+        return {"name": p.name, "folder": p.folder, "overall": p.evaluation.overall(), "worst_track": worst[p.name]}
+
+    cloned, expert = pilots[0], pilots[-1]
+    sections: dict[str, dict] = {
+        "cloning": {
+            "tracks": list(cfg.eval_tracks),
+            "laps": cfg.eval_laps,
+            "max_seconds": cfg.eval_max_seconds,
+            "training": {
+                "rows": rec["rows"],
+                "epochs_done": res.epochs_done,
+                "best_epoch": res.best_epoch,
+                "best_val_mse": min(res.val_mse) if res.val_mse else None,
+                "samples_per_s": res.samples_per_s,
+            },
+            "evaluation": "evaluation/evaluation.json",
+            "summary_plot": SUMMARY_PLOT,
+            "video": video,
+            "pilots": [entry(cloned), entry(expert)],
+        }
+    }
+    if agv is not None:
+        from drivelab.driving.agv import json_clean
+
+        folders = {CLONED_LABEL: cloned.folder}
+        sections["obstacles"] = {
+            "track": agv["track"],
+            "scenarios": list(cfg.agv_scenarios),
+            "scenario_seed": cfg.agv_seed,
+            "evaluation": "evaluation/agv_evaluation.json",
+            "video": agv["video"],
+            "pilots": [{"name": e.pilot, "folder": folders.get(e.pilot), "overall": json_clean(e.overall())} for e in agv["evals"]],
+        }
+    if rl is not None:
+        info = {k: v for k, v in rl.items() if k not in ("name", "folder", "evaluation")}
+        sections["rl"] = info | {"evaluation": "evaluation/rl_evaluation.json", "pilots": [entry(p) for p in pilots]}
+    return {"config": asdict(cfg), "times_s": times, "sections": sections}
+
+
+AGV_VIDEO = "obstacle_avoided.mp4"
 AGV_VIDEO_MARGIN_M = 35.0  #: the obstacle video starts this far before the first obstacle and ends this far past it
 
 
@@ -233,7 +317,7 @@ def _agv_stage(out: Path, cfg: DemoConfig, k: int, n: int, times: dict, progress
     track = cfg.eval_tracks[0]
     log(f"[{k}/{n}] obstacles on held-out track {track}: {', '.join(cfg.agv_scenarios)} (scenario seed {cfg.agv_seed})")
     options = PilotOptions(speed_mph=cfg.drive_speed_mph)
-    specs = [pilot_spec("expert-avoid", options), pilot_spec(out / "model", options), pilot_spec("expert", options)]
+    specs = [pilot_spec("expert-avoid", options), pilot_spec(out / PILOTS / CLONED_PILOT, options), pilot_spec("expert", options)]
     evals = evaluate_scenarios(specs, [track], cfg.agv_scenarios, [cfg.agv_seed], progress=progress, max_seconds=cfg.agv_max_seconds)
     cloned = evals[1]
     cloned.pilot = CLONED_LABEL
@@ -260,7 +344,7 @@ def _agv_stage(out: Path, cfg: DemoConfig, k: int, n: int, times: dict, progress
     return {"evals": evals, "track": track, "video": AGV_VIDEO, "video_run": run, "video_from_s": from_s}
 
 
-RL_AGENT = "dqn-pre-cnn"
+RL_AGENT = "dqn-pre-cnn"  #: also its run folder's name under OUT/pilots
 
 
 def _rl_stage(out: Path, cfg: DemoConfig, n: int, times: dict, progress: bool, log) -> dict:  # noqa: ANN001
@@ -271,16 +355,17 @@ def _rl_stage(out: Path, cfg: DemoConfig, n: int, times: dict, progress: bool, l
     from drivelab.rl.train import train
     from drivelab.rl.validate import read_best
 
+    run_dir = out / PILOTS / RL_AGENT
     t = time.perf_counter()
     log(f"[{n}/{n}] reinforcement learning: {RL_AGENT} on the cloned network's frozen trunk, {cfg.rl_steps:,} env steps")
     state = train(
         TrainOptions(
             agent=RL_AGENT,
-            out=out / "rl",
+            out=run_dir,
             steps=cfg.rl_steps,
             n_envs=1,  # as benchmarks/rl_learning.py measures it
             seed=cfg.seed,
-            pretrained=str(out / "model"),
+            pretrained=str(out / PILOTS / CLONED_PILOT),
             progress=progress,
             buffer_size=cfg.rl_buffer,
             checkpoint_every=cfg.rl_steps,
@@ -292,21 +377,23 @@ def _rl_stage(out: Path, cfg: DemoConfig, n: int, times: dict, progress: bool, l
         )
     )
     times["rl_train"] = time.perf_counter() - t
-    best = read_best(out / "rl")
+    best = read_best(run_dir)
     log(
         f"      {state['num_timesteps']:,} steps, {state['episodes']} episodes, {state['wall_s']:.0f} s training"
         + (f", best validation at {best.env_steps:,} steps" if best else "")
     )
     t = time.perf_counter()
     (rl_eval,) = evaluate(
-        [pilot_spec(out / "rl")],
+        [pilot_spec(run_dir)],
         list(cfg.eval_tracks),
         cfg.eval_laps,
         max_seconds=cfg.eval_max_seconds,
         progress=progress,
         jobs=cfg.jobs,
     )
-    rl_eval.pilot = f"{RL_AGENT} (RL)"
+    checkpoint = "best" if best else "last"
+    name = f"{RL_AGENT} (RL, {checkpoint} checkpoint)"
+    _rename(rl_eval, name)
     write_json([rl_eval], out / "evaluation" / "rl_evaluation.json")
     times["rl_evaluate"] = time.perf_counter() - t
     log(table([rl_eval]))
@@ -318,207 +405,8 @@ def _rl_stage(out: Path, cfg: DemoConfig, n: int, times: dict, progress: bool, l
         "train_wall_s": round(float(state["wall_s"]), 1),
         "validation_s": round(float(state.get("validation_s", 0.0)), 1),
         "best": best.to_json() if best else None,
-        "checkpoint": "best" if best else "last",
+        "checkpoint": checkpoint,
+        "name": name,
+        "folder": _relative(run_dir, out),
         "evaluation": rl_eval,
     }
-
-
-def _img(path: Path, alt: str) -> str:
-    data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
-
-
-def _rl_section(path: Path, cfg: DemoConfig, evals, rl: dict | None) -> str:  # noqa: ANN001
-    """Cloning, RL and the expert on the same held-out tracks, and the RL learning curve."""
-    if rl is None:
-        return ""
-    rows = [("cloned PilotNet (this demo)", evals[0]), (f"{rl['agent']} (RL, {rl['checkpoint']} checkpoint)", rl["evaluation"])]
-    if len(evals) > 1:
-        rows.append(("expert", evals[1]))
-    head = ["pilot", "autonomy % (mean of tracks)", "interventions", "clean laps", "lateral RMSE m", "max |d| m", "mph"]
-    body = []
-    for name, ev in rows:
-        o = ev.overall()
-        cells = [
-            html.escape(name),
-            f"{o['mean_track_autonomy_pct']:.2f}",
-            str(o["interventions"]),
-            f"{o['clean_laps']}/{o['tracks'] * cfg.eval_laps}",
-            f"{o['lateral_rmse_m']:.3f}",
-            f"{o['max_abs_offset_m']:.3f}",
-            f"{o['mean_speed_mph']:.1f}",
-        ]
-        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    best = rl["best"]
-    chosen = (
-        f"The best validation ({best['clean_laps']}/{best['tracks']} clean laps, autonomy {best['autonomy_pct']:.1f} %, "
-        f"RMSE {best['lateral_rmse_m']:.3f} m on reserved tracks {', '.join(map(str, cfg.rl_val_tracks))}, "
-        f"{cfg.rl_val_seconds:g} s each) came at {best['env_steps']:,} env steps; that checkpoint drives here."
-        if best
-        else "No validation ran; the last checkpoint drives here."
-    )
-    curve = path.parent / "rl" / "learning_curve.png"
-    return f"""<h2>Reinforcement learning: DQN on the cloned network's features</h2>
-<p><b>{html.escape(rl["agent"])}</b>: {html.escape(rl["description"])}. It learned from reward alone (LaneFollow-v0:
-progress along the lane, minus distance from the center, heading error and speed above 10 mph; −20 for leaving the lane) on
-random training tracks, starting from the convolutional trunk of the network cloned above: <b>{rl["env_steps"]:,} env steps</b>
-({rl["episodes"]} episodes, {rl["train_wall_s"]:.0f} s of training, {rl["validation_s"]:.0f} s of validation, one env,
-seed {cfg.seed}). It was validated every {cfg.rl_eval_every:,} steps (and at the end) on tracks never trained on and kept its
-best policy. {chosen}</p>
-<table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(body)}</table>
-<p>Held-out tracks {cfg.eval_tracks[0]}–{cfg.eval_tracks[-1]}, the same rule for every pilot (the cloned model and the expert
-drive at {cfg.drive_speed_mph} mph; the RL agent picks 5 or 10 mph itself).</p>
-{_img(curve, "RL learning curve") if curve.exists() else ""}"""
-
-
-def _agv_section(cfg: DemoConfig, agv: dict | None) -> str:
-    """The obstacle scenarios: one row per scenario and pilot, and the filmed pass."""
-    if agv is None:
-        return ""
-    from drivelab.driving.agv import ScenarioEvaluation
-    from drivelab.driving.agv import format_or_dash as num
-    from drivelab.sim.scenario import scenario_info
-
-    head = [
-        "scenario",
-        "expected",
-        "pilot",
-        "route completion %",
-        "driving score",
-        "collisions",
-        "stops correct / unnecessary",
-        "min clearance m",
-        "back in lane s (max)",
-        "warning lead s (min)",
-        "missed",
-    ]
-    body = []
-    for name in [*cfg.agv_scenarios, "all"] if len(cfg.agv_scenarios) > 1 else cfg.agv_scenarios:
-        action = scenario_info(name).action if name != "all" else ""
-        for ev in agv["evals"]:
-            o = ScenarioEvaluation(ev.pilot, [r for r in ev.runs if name in ("all", r.scenario)]).overall()
-            cells = [
-                f"<b>{name}</b>" if name == "all" else name,
-                action,
-                html.escape(ev.pilot),
-                f"{o['route_completion_pct']:.1f}",
-                f"<b>{o['driving_score']:.1f}</b>",
-                str(o["collisions"]),
-                f"{o['correct_stops']} / {o['unnecessary_stops']}",
-                num(o["min_clearance_m"]),
-                "hit" if o["collisions"] else num(o["return_time_max_s"], ".1f"),
-                num(o["lead_time_min_s"]),
-                str(o["missed"]),
-            ]
-            body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    run = agv["video_run"]
-    lead = f"was warned {min(run.lead_times_s):.2f} s before it would have reached the obstacle" if run.lead_times_s else ""
-    facts = [lead or "was not warned"]
-    if math.isfinite(run.min_clearance_m):
-        facts.append(f"passed with {run.min_clearance_m:.2f} m of clearance")
-    if run.returns and math.isfinite(run.returns[0].time_s):
-        facts.append(f"was back within 0.3 m of its lane center {run.returns[0].time_s:.1f} s after passing")
-    facts.append(f"hit {sum(run.collisions.values())} obstacles on its whole route")
-    return f"""<h2>Obstacles on the route: warn, avoid, come back</h2>
-<p>Held-out track {agv["track"]}, scenario seed {cfg.agv_seed} (held out). <b>expert-avoid</b> plans around what the simulator
-knows (a smooth offset into the free lane with at least 0.5 m of clearance, a stop before a blocked road, a safe gap behind a
-slower car); the <b>cloned PilotNet</b> above never saw an obstacle in its training data and only keeps its lane; the plain
-<b>expert</b> follows the lane whatever stands on it. The two-stage warning (time to collision below 2.4 s or the warning field,
-then the protective field: the stopping distance plus a margin) runs on the simulator's ground truth here; the camera warning
-and the camera-only avoiding pilot are <code>drivelab agv</code>'s (docs/agv.md). The driving score is CARLA's: route completion
-× 0.65 per box or cone hit × 0.60 per car hit; the clearance is the gap between the car's body and the obstacle's beside
-it (0: they touch); "back in lane" is the time until the car was within 0.3 m of its lane center after a pass ("hit": the
-run collided instead).</p>
-<table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(body)}</table>
-<h3>A warned and avoided obstacle</h3>
-<video src="{agv["video"]}" controls muted loop width="960"></video>
-<p><b>expert-avoid</b> in <code>{html.escape(cfg.agv_video_scenario)}</code> (filmed from {agv["video_from_s"]:.0f} s of the route):
-the top-down view shows the warning field (amber) and the protective field (red), filled while active, and the warning state.
-It {", ".join(facts[:-1])} and {facts[-1]}.</p>"""
-
-
-def _write_report(  # noqa: ANN001
-    path: Path,
-    cfg: DemoConfig,
-    rec: dict,
-    stats,
-    figs: list[Path],
-    res,
-    evals,
-    vres,
-    video: str,
-    times: dict,
-    rl: dict | None = None,
-    agv: dict | None = None,
-) -> None:
-    model, expert = evals[0], evals[1] if len(evals) > 1 else None
-    o = model.overall()
-    rows = []
-    for i, r in enumerate(model.results):
-        e = expert.results[i] if expert else None
-        cells = [
-            str(r.track),
-            f"{r.autonomy_pct:.2f}",
-            str(r.interventions),
-            str(r.clean_laps),
-            f"{r.rmse_offset_m:.3f}",
-            f"{r.max_abs_offset_m:.3f}",
-            f"{r.mean_speed_mph:.1f}",
-        ]
-        if e is not None:
-            cells += [f"{e.autonomy_pct:.2f}", str(e.interventions), f"{e.rmse_offset_m:.3f}", f"{e.max_abs_offset_m:.3f}"]
-        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    foot = [
-        f"<b>all {o['tracks']}</b>",
-        f"<b>{o['mean_track_autonomy_pct']:.2f}</b>",
-        str(o["interventions"]),
-        str(o["clean_laps"]),
-        f"{o['lateral_rmse_m']:.3f}",
-        f"{o['max_abs_offset_m']:.3f}",
-        f"{o['mean_speed_mph']:.1f}",
-    ]
-    if expert:
-        eo = expert.overall()
-        foot += [
-            f"{eo['mean_track_autonomy_pct']:.2f}",
-            str(eo["interventions"]),
-            f"{eo['lateral_rmse_m']:.3f}",
-            f"{eo['max_abs_offset_m']:.3f}",
-        ]
-    head = ["track", "autonomy %", "interventions", "clean laps", "lateral RMSE m", "max |d| m", "mph"]
-    if expert:
-        head += ["expert autonomy %", "expert interv.", "expert RMSE m", "expert max |d| m"]
-    trajectories = sorted((path.parent / "evaluation").glob("trajectory_track*.png"), key=lambda p: int(p.stem.split("track")[1]))
-    val_best = min(res.val_mse) if res.val_mse else float("nan")
-    stopped = ", stopped early" if res.stopped_early else ""
-    doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>drivelab demo report</title>
-<style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}
-table{{border-collapse:collapse;font-size:14px}}td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}
-th{{background:#f3f3f3}}img{{max-width:100%}}.grid img{{width:32%;margin:0.3%}}pre{{background:#f6f6f6;padding:8px}}</style></head><body>
-<h1>drivelab: a car that learned to drive</h1>
-<p>An expert drove {len(cfg.train_tracks)} training tracks ({rec["rows"]} rows recorded from three cameras at 30 fps, steering
-noise σ = {cfg.noise_std} so that the recording contains recoveries). PilotNet ({res.model_dir.name}, 252,219 parameters) learned to
-steer from the center camera, side cameras and flat-ground viewpoint shifts, and then drove <b>{len(cfg.eval_tracks)} tracks it had
-never seen</b> (seeds ≥ 10000) at {cfg.drive_speed_mph} mph.</p>
-<h2>Result: autonomy {o["mean_track_autonomy_pct"]:.2f} % (mean over tracks),
-{o["interventions"]} interventions in {o["elapsed_s"]:.0f} s</h2>
-<p>NVIDIA's metric: an intervention whenever the car is more than 1 m from the lane center, leaves the road or collides; each
-costs 6 s; autonomy = (1 − interventions · 6 s / elapsed s) · 100.</p>
-<table><tr>{"".join(f"<th>{h}</th>" for h in head)}</tr>{"".join(rows)}<tr>{"".join(f"<td>{c}</td>" for c in foot)}</tr></table>
-<h2>An autonomous lap</h2>
-<video src="{video}" controls muted loop width="960"></video>
-<p>Top: left, center and right cameras (only the center one drives). Bottom: top-down view, track map, the model's steering
-(yellow) beside the expert's (blue) for the same state. Track {vres.track}, {vres.elapsed_s:.0f} s of driving, max |d|
-{vres.max_abs_offset_m:.2f} m, no safety driver.</p>
-<h2>The data</h2><pre>{html.escape(stats.table())}</pre>
-{_img(figs[0], "steering histogram")}{_img(figs[1], "steering and speed over time")}
-<h3>Sample frames: raw, preprocessed (66×200, shown in RGB), augmented</h3>{_img(figs[2], "sample frames")}
-<h2>Training</h2><p>{res.epochs_done} epochs (best {res.best_epoch}, validation MSE {val_best:.5f}{stopped}),
-{res.samples_per_s:.0f} samples/s.</p>{_img(res.model_dir / "loss.png", "loss curve")}
-<h2>Trajectories on the held-out tracks</h2><p>Path coloured by distance to the lane center; red crosses mark interventions; the
-expert's path in green.</p><div class="grid">{"".join(_img(p, p.stem) for p in trajectories)}</div>
-{_agv_section(cfg, agv)}
-{_rl_section(path, cfg, evals, rl)}
-<h2>Run</h2><pre>{html.escape(json.dumps({k: round(v, 1) for k, v in times.items()}))} seconds per stage</pre>
-</body></html>"""
-    path.write_text(doc, encoding="utf-8")

@@ -81,29 +81,68 @@ def test_demo_smoke_writes_a_valid_report(tiny_demo):
     report, demo = tiny_demo, tiny_demo.parent
     text = report.read_text()
     assert '<video src="autonomous_lap.mp4"' in text and '<video src="obstacle_avoided.mp4"' in text
-    assert text.count("data:image/png;base64,") == 6  # histogram, time series, samples, loss, one trajectory, the RL curve
+    # histogram, time series, samples, loss, the summary, the worst track of the cloned model, the RL pilot and the expert, the RL curve
+    assert text.count("data:image/png;base64,") == 9
     assert "Reinforcement learning: DQN on the cloned network" in text and "dqn-pre-cnn (RL, best checkpoint)" in text
     assert "Obstacles on the route" in text and "cloned PilotNet (this demo)" in text
     assert "It was not warned and hit 0 obstacles on its whole route." in text  # 6 s of a route: it never reaches the box
+    assert "What the full commands reach" in text and "not run" not in text  # every stage ran
     for name in ("autonomous_lap.mp4", "obstacle_avoided.mp4"):
         cap = cv2.VideoCapture(str(demo / name))
         ok, frame = cap.read()
         assert ok and frame.shape[:2] == (400, 960), name
-    for f in ("model/model.onnx", "model/loss.png", "analysis/steering_histogram.png", "evaluation/trajectory_track10000.png"):
+    for f in ("pilots/pilotnet/model.onnx", "pilots/pilotnet/loss.png", "pilots/dqn-pre-cnn/learning_curve.png"):
         assert (demo / f).stat().st_size > 0, f
+    assert sorted(p.name for p in demo.iterdir() if p.is_dir()) == ["analysis", "data", "evaluation", "pilots"]
+    assert not list((demo / "evaluation").glob("trajectory_track*.png"))  # one summary plot and the worst tracks instead
     ev = json.loads((demo / "evaluation" / "evaluation.json").read_text())
-    assert [p["pilot"] for p in ev["pilots"]][1] == "expert"
-    summary = json.loads((demo / "demo.json").read_text())
-    assert summary["rl"]["env_steps"] == 200 and summary["rl"]["best"]["env_steps"] in (100, 200)
+    assert [p["pilot"] for p in ev["pilots"]] == ["cloned PilotNet (this demo)", "expert"]
     rl = json.loads((demo / "evaluation" / "rl_evaluation.json").read_text())["pilots"][0]
-    assert rl["pilot"] == "dqn-pre-cnn (RL)" and rl["overall"]["tracks"] == 1
-    assert set(summary["agv"]) == {"expert-avoid", "cloned PilotNet (this demo)", "expert"}
+    assert rl["pilot"] == "dqn-pre-cnn (RL, best checkpoint)" and rl["overall"]["tracks"] == 1
     agv = json.loads((demo / "evaluation" / "agv_evaluation.json").read_text())["pilots"]
     assert [len(p["runs"]) for p in agv] == [1, 1, 1] and agv[0]["runs"][0]["scenario"] == "lane_box"
 
 
+def test_demo_json_holds_each_sections_pilots(tiny_demo):
+    demo = tiny_demo.parent
+    summary = json.loads((demo / "demo.json").read_text())
+    assert summary["config"]["eval_tracks"] == [10000] and {"train", "evaluate", "agv", "rl_train"} <= set(summary["times_s"])
+    cloning, obstacles, rl = (summary["sections"][k] for k in ("cloning", "obstacles", "rl"))
+    assert list(summary["sections"]) == ["cloning", "obstacles", "rl"]
+    assert [(p["name"], p["folder"]) for p in cloning["pilots"]] == [("cloned PilotNet (this demo)", "pilots/pilotnet"), ("expert", None)]
+    assert [(p["name"], p["folder"]) for p in rl["pilots"]] == [
+        ("cloned PilotNet (this demo)", "pilots/pilotnet"),
+        ("dqn-pre-cnn (RL, best checkpoint)", "pilots/dqn-pre-cnn"),
+        ("expert", None),
+    ]
+    assert [(p["name"], p["folder"]) for p in obstacles["pilots"]] == [
+        ("expert-avoid", None),
+        ("cloned PilotNet (this demo)", "pilots/pilotnet"),
+        ("expert", None),
+    ]
+    assert obstacles["pilots"][0]["overall"]["runs"] == 1 and obstacles["pilots"][0]["overall"]["min_clearance_m"] is None  # no pass
+    assert rl["env_steps"] == 200 and rl["best"]["env_steps"] in (100, 200) and rl["checkpoint"] == "best"
+    assert cloning["training"]["epochs_done"] == 1 and cloning["training"]["rows"] > 0
+    for p in cloning["pilots"] + rl["pilots"]:
+        assert p["overall"]["tracks"] == 1 and 0.0 <= p["overall"]["mean_track_autonomy_pct"] <= 100.0
+        assert p["worst_track"]["track"] == 10000 and (demo / p["worst_track"]["plot"]).stat().st_size > 0
+    for section in (cloning, obstacles, rl):
+        assert (demo / section["evaluation"]).exists()
+    assert (demo / cloning["summary_plot"]).exists() and (demo / cloning["video"]).exists() and (demo / obstacles["video"]).exists()
+
+
+def test_every_pilot_the_demo_trains_is_gradable_by_evaluate(tiny_demo, capsys):
+    demo = tiny_demo.parent
+    summary = json.loads((demo / "demo.json").read_text())
+    folders = {p["folder"] for s in summary["sections"].values() for p in s["pilots"] if p["folder"]}
+    assert folders == {"pilots/pilotnet", "pilots/dqn-pre-cnn"} == {f"pilots/{p.name}" for p in (demo / "pilots").iterdir()}
+    for folder in sorted(folders):
+        assert main(["evaluate", str(demo / folder), "--tracks", "10001", "--max-seconds", "2", "--no-expert"]) == 0
+        assert Path(folder).name in capsys.readouterr().out
+
+
 def test_drive_and_evaluate_commands_with_a_model(tiny_demo, tmp_path, capsys):
-    model = tiny_demo.parent / "model"
+    model = tiny_demo.parent / "pilots" / "pilotnet"
     assert main(["drive", str(model), "--track", "10001", "--max-seconds", "3", "--video", str(tmp_path / "v.mp4")]) == 0
     assert "track 10001" in capsys.readouterr().out
     assert (
