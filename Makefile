@@ -6,6 +6,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 DEMO_OUT ?= demo_out
+# the suite in this many worker processes, a test module each at a time (its fixtures built once); 2 = the project's cores
+TEST_JOBS ?= 2
 
 EXTRAS := rl,bridge,cockpit,test,lint,bench
 
@@ -40,7 +42,7 @@ demo: $(VENV)/.installed
 	$(BIN)/drivelab demo --out $(DEMO_OUT)
 
 test: $(VENV)/.installed-test browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check src tests benchmarks
