@@ -11,7 +11,7 @@ from drivelab.envs.rewards import RewardConfig
 from drivelab.errors import UnknownNameError
 from drivelab.types import MPH_TO_MPS
 
-#: the visual part vf_t of the state s_t = (vf_t, df_t); ``pretrained`` is provided by :func:`drivelab.rl.envs.make_env`
+#: the visual part vf_t of the state s_t = (vf_t, df_t); ``pretrained`` is provided by :func:`drivelab.rl.envs.make_lane_follow`
 VISUAL_FEATURES = ("waypoints", "flatten", "image")
 #: LaneFollow-v0's speed limit: progress above it is taken back twice by the ``overspeed`` term (10 mph; the cloned model drives at 9)
 SPEED_LIMIT_MPS = 10.0 * MPH_TO_MPS
@@ -31,7 +31,7 @@ def lane_follow_config(
 ) -> EnvConfig:
     """The LaneFollow-v0 configuration with visual features ``vf`` (``overrides``: any :class:`EnvConfig` field)."""
     if vf not in VISUAL_FEATURES:
-        raise UnknownNameError("visual features (vf)", vf, VISUAL_FEATURES + ("pretrained (drivelab.rl.envs.make_env)",))
+        raise UnknownNameError("visual features (vf)", vf, VISUAL_FEATURES + ("pretrained (drivelab.rl.envs.make_lane_follow)",))
     base = EnvConfig(
         seed_picks_track=False,
         cameras=(),
