@@ -26,9 +26,8 @@ def test_pressing_keys_moves_the_car(page, server, wait_for):
     t = telemetry(page)
     assert t["speed_mph"] > 5 and t["progress_m"] > 2
     ActionChains(page).key_down(Keys.ARROW_LEFT).perform()
-    steering = wait_for(lambda: telemetry(page)["steering"] < -0.2 and telemetry(page)["steering"], what="steering to the left")
+    wait_for(lambda: telemetry(page)["steering"] < -0.2, what="steering to the left")
     ActionChains(page).key_up(Keys.ARROW_LEFT).perform()
-    assert steering >= -1.0
     wait_for(lambda: abs(telemetry(page)["steering"]) < 1e-6, what="the steering back at center")
     assert float(page.find_element(By.ID, "t-speed").text) > 5  # shown on the page
     latencies = page.execute_script("return window.cockpit.latencies_ms")

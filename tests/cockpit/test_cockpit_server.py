@@ -99,8 +99,24 @@ def test_one_tab_drives_the_others_watch_and_the_next_drives_when_it_goes(server
         a.close()
         assert next_text(b, "hello")["role"] == "driver"
         send(b, type="input", seq=2, throttle=1.0)
-        assert latest_frame(b, 1.0)["speed_mph"] > 2
+        t = latest_frame(b, 1.0)
+        assert t["speed_mph"] > 2 and t["ack"] == 2  # the new driver's inputs count from its own first
     assert server.stats.problems["watcher"] == 1
+
+
+def test_a_driving_tab_that_goes_lets_go_and_with_nobody_there_the_clock_stands(server):
+    with connect(ws_url(server), max_queue=None) as a:
+        next_text(a, "hello")
+        send(a, type="input", seq=1, throttle=1.0, steer_keys=-1)
+        assert latest_frame(a, 1.0)["speed_mph"] > 2
+    deadline = time.monotonic() + 5
+    while server.session.manual.input.throttle and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert server.session.manual.input.throttle == 0 and server.session.manual.input.steer_keys == 0  # hands off
+    time.sleep(0.2)
+    stood = server.session.loop.gt.time_s
+    time.sleep(0.5)
+    assert server.session.loop.gt.time_s == stood  # nobody connected: no step
 
 
 def test_the_recording_of_a_driving_tab_that_goes_is_complete(server, tmp_path):
@@ -121,7 +137,8 @@ def test_the_recording_of_a_driving_tab_that_goes_is_complete(server, tmp_path):
 def test_malformed_messages_are_logged_once_per_kind_and_the_server_goes_on(server, caplog):
     with caplog.at_level(logging.WARNING, logger="drivelab.cockpit"), connect(ws_url(server)) as ws:
         next_text(ws, "hello")
-        for bad in ("{", "{", '{"type": "warp"}', '{"type": "input", "throttle": "full"}', "[]"):
+        huge = '{"type": "input", "throttle": 1' + "0" * 400 + "}"  # a JSON int of any size: refused, not a crash
+        for bad in ("{", "{", '{"type": "warp"}', '{"type": "input", "throttle": "full"}', "[]", huge):
             ws.send(bad)
         ws.send(b"\x00" * 10)
         send(ws, type="world", track=3, scenario="moon")  # well formed, but no such scenario: a notice on the page
@@ -129,7 +146,7 @@ def test_malformed_messages_are_logged_once_per_kind_and_the_server_goes_on(serv
         send(ws, type="input", seq=5, throttle=1.0)
         t = latest_frame(ws, 1.0)
         assert t["speed_mph"] > 2 and t["ack"] == 5
-    assert server.stats.problems == {"bad_json": 2, "unknown_type": 1, "bad_field": 1, "no_type": 1, "binary": 1}
+    assert server.stats.problems == {"bad_json": 2, "unknown_type": 1, "bad_field": 2, "no_type": 1, "binary": 1}
     assert sum("not JSON" in r.getMessage() for r in caplog.records) == 1  # once per kind and connection
 
 
@@ -158,15 +175,18 @@ def test_killing_the_server_leaves_a_valid_log(tmp_path):
                 next_text(ws, "hello")
                 send(ws, type="record", on=True)
                 send(ws, type="input", seq=1, throttle=1.0)
-                while latest_frame(ws, 0.1)["recorded_frames"] < 20:
+                while (recorded := latest_frame(ws, 0.1)["recorded_frames"]) < 20:
                     pass
                 proc.send_signal(sig)
                 proc.wait(10)
+                said = proc.stdout.read()
         finally:
             proc.kill()
             proc.wait()
         log = read_logs([rec], strict=True)  # a row is written only once its three images are on disk
         rows.append(len(log))
         assert log.ground_truth is not None
+        if sig == signal.SIGTERM:  # a clean end: the log finished with every frame recorded, at least those last shown
+            assert proc.returncode == 0 and "drivelab cockpit: stopped" in said and len(log) >= recorded
     assert proc.returncode == -signal.SIGKILL
     assert 20 <= rows[0] < rows[1]  # the second run appended to the first

@@ -144,6 +144,20 @@ def test_a_pilot_drives_in_autonomous_mode_and_a_take_over_is_an_intervention(tm
     s.handle(p.ModeEvent(Event.HAND_BACK))
     drive(s, 1.0)
     assert s.autonomy_pct == pytest.approx((1 - 6.0 / 7.0) * 100)  # NVIDIA's metric: 1 intervention in 7 s
+    s.handle(p.ResetToLane())  # the person put the pilot's car back: one more
+    assert s.takeovers == 2 and s.interventions == 0
+    s.close()
+
+
+def test_a_take_over_starts_from_the_controls_the_car_has(tmp_path):
+    s = session(tmp_path)
+    s.autopilot = _Veering()
+    s.handle(p.ModeEvent(Event.ENGAGE))
+    drive(s, 0.5)
+    s.handle(p.ModeEvent(Event.TAKE_OVER))
+    s.handle(p.SetInput(ManualInput(steer_keys=-1, throttle=0.5), 1))
+    drive(s, 1 / 30)
+    assert s.last_step.controls.steering == pytest.approx(-0.4 - 2.0 / 30)  # from the pilot's -0.4 on, not from 0
     s.close()
 
 
@@ -196,9 +210,10 @@ def test_a_recording_from_the_cockpit_reads_back_with_its_ground_truth_and_goes_
 
 def test_bad_choices_leave_a_notice_and_change_nothing(tmp_path):
     s = session(tmp_path)
+    loop = s.loop
     s.handle(p.ChooseWorld(track=7, scenario="moon"))
     s.handle(p.ChoosePilot("nobody"))
-    assert s.world == PLAIN and s.pilot_name == "expert"
+    assert s.world == PLAIN and s.pilot_name == "expert" and s.loop is loop
     assert any("moon" in n for n in s.notices) and any("nobody" in n for n in s.notices)
     with pytest.raises(ConfigError, match="no such view"):
         s.set_views(["rear"])

@@ -40,7 +40,7 @@ def cmd_cockpit(args: argparse.Namespace) -> int:
 
     world = ChooseWorld(
         track=args.track,
-        scenario=args.scenario,
+        scenario=None if args.scenario in (None, "none") else args.scenario,
         scenario_seed=args.scenario_seed,
         scenery=not args.no_scenery,
         shadows=args.shadows,
@@ -59,5 +59,6 @@ def cmd_cockpit(args: argparse.Namespace) -> int:
     server.on_listening = lambda: print(f"drivelab cockpit: open {server.url} in a browser; Ctrl-C to stop", flush=True)
     with log_to_stderr("drivelab.cockpit"):
         server.run()
-    print(f"drivelab cockpit: {server.stats.ticks} steps; recordings in {args.record}", flush=True)
+    late = f", {server.stats.late_ticks} of {server.stats.ticks} ticks late" if server.stats.late_ticks else ""
+    print(f"drivelab cockpit: stopped{late}; recordings in {args.record}", flush=True)
     return 0

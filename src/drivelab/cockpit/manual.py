@@ -81,6 +81,14 @@ class ManualPilot:
     def reset(self) -> None:
         self.steering = self.throttle = self.brake = 0.0
 
+    def take(self, controls: Controls | None) -> None:
+        """The person takes the wheel where the car is: the smoothing starts from its ``controls`` (no jump to 0 in a
+        bend); the hands count from their next input, which the page sends on every change of mode."""
+        self.reset()
+        if controls is not None:
+            self.steering, self.throttle, self.brake = controls.steering, controls.throttle, controls.brake
+        self.input = NEUTRAL
+
     def steering_limit(self, speed_mps: float) -> float:
         """The largest |steering| that keeps v² · curvature under the lateral limit at ``speed_mps`` (1 when slow)."""
         speed = max(speed_mps, 0.5)

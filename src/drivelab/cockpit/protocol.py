@@ -122,7 +122,8 @@ def _field(msg: dict, name: str, kinds: type | tuple[type, ...], what: str, defa
 
 
 def _number(msg: dict, name: str, low: float, high: float) -> float:
-    value = float(_field(msg, name, (int, float), f"a number in [{low:g}, {high:g}]", 0.0))  # type: ignore[arg-type]
+    raw = _field(msg, name, (int, float), f"a number in [{low:g}, {high:g}]", 0.0)
+    value = float(raw) if isinstance(raw, float) or abs(raw) <= 2**53 else math.inf  # type: ignore[arg-type]  # JSON ints have any size
     if not low <= value <= high:
         raise MessageError("bad_field", f"{msg['type']}.{name} must be in [{low:g}, {high:g}], got {value!r}")
     return value

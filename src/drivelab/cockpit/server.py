@@ -58,9 +58,7 @@ STATIC = {
 class ServerStats:
     ticks: int = 0
     late_ticks: int = 0  #: ticks that started more than a step late (the machine could not keep up)
-    frames_sent: int = 0
-    tick_s: deque = field(default_factory=lambda: deque(maxlen=3000))  #: the work of the last ticks (s), sleep excluded
-    problems: Counter = field(default_factory=Counter)
+    problems: Counter = field(default_factory=Counter)  #: malformed or refused messages, by kind
 
 
 class _Viewer:
@@ -98,6 +96,7 @@ class CockpitServer(ServerLife):
         self._commands: queue.Queue[tuple[int, p.Command]] = queue.Queue()
         self._lock = threading.Lock()  # the viewers' table, shared by the event loop and the simulation thread
         self._halt = threading.Event()  # tells the simulation thread to end
+        self._map_png: tuple[int, str | None] = (-1, None)  # (world version, the track map as base64 PNG)
 
     @property
     def url(self) -> str:
@@ -117,16 +116,24 @@ class CockpitServer(ServerLife):
                 compression=None,  # JPEGs do not compress, and deflate would cost latency
                 process_request=self._http,
                 server_header="drivelab-cockpit",
+                close_timeout=2.0,  # a tab that does not answer the close must not hold the server's end up
             ) as server:
                 self.port = server.sockets[0].getsockname()[1]
                 sim_thread.start()
                 self._listening()
-                await self._stop.wait()
+                try:
+                    await self._stop.wait()
+                finally:  # the car stops and the log is finished before the tabs are closed, whatever ended the server
+                    await self._end_simulation(sim_thread)
         finally:
-            self._halt.set()
-            if sim_thread.is_alive():
-                await asyncio.to_thread(sim_thread.join, 10.0)
-            self.session.close()  # the log complete, whatever ended the server
+            await self._end_simulation(sim_thread)
+
+    async def _end_simulation(self, sim_thread: threading.Thread) -> None:
+        self._halt.set()
+        if sim_thread.is_alive():
+            await asyncio.to_thread(sim_thread.join, 10.0)
+        if not sim_thread.is_alive():  # never under the feet of a simulation thread still stepping
+            self.session.close()
 
     # --- HTTP: the page ------------------------------------------------------------------------
     def _http(self, connection: ServerConnection, request: Request) -> Response | None:
@@ -149,7 +156,16 @@ class CockpitServer(ServerLife):
             return connection.respond(HTTPStatus.NOT_FOUND, f"drivelab cockpit: no page {path}\n")
         name, kind = STATIC[path]
         body = (resources.files("drivelab.cockpit") / "static" / name).read_bytes()
-        headers = Headers([("Content-Type", kind), ("Content-Length", str(len(body))), ("Cache-Control", "no-store")])
+        headers = Headers(
+            [
+                ("Content-Type", kind),
+                ("Content-Length", str(len(body))),
+                ("Cache-Control", "no-store"),
+                # no other site may frame the page (and click its buttons), and the page loads nothing from elsewhere
+                ("X-Frame-Options", "DENY"),
+                ("Content-Security-Policy", "default-src 'self'; img-src 'self' data: blob:; frame-ancestors 'none'"),
+            ]
+        )
         return Response(HTTPStatus.OK, "OK", headers, body)
 
     # --- websockets: one tab ------------------------------------------------------------------
@@ -198,7 +214,6 @@ class CockpitServer(ServerLife):
                     frame, v.frame = v.frame, None
                     v.in_flight += 1
                     await v.ws.send(frame)
-                    self.stats.frames_sent += 1
         except ConnectionClosed:
             pass
 
@@ -218,14 +233,12 @@ class CockpitServer(ServerLife):
         next_t = time.perf_counter()
         world_version: int | None = None
         while not self._halt.is_set():
-            t0 = time.perf_counter()
             try:
                 world_version = self._tick(world_version)
             except Exception:  # noqa: BLE001 - the session already survives its own failures; this is the last net
                 log.exception("a tick of the cockpit failed")
             self.stats.ticks += 1
             now = time.perf_counter()
-            self.stats.tick_s.append(now - t0)
             next_t += dt
             if now - next_t > dt:
                 self.stats.late_ticks += 1
@@ -240,17 +253,18 @@ class CockpitServer(ServerLife):
         s = self.session
         texts: dict[int, list[str]] = {}
         changed = self._apply_commands(texts)
-        step = s.tick() if self._viewers else None
+        with self._lock:  # the event loop adds tabs as they come
+            viewers = dict(self._viewers)
+        step = s.tick() if viewers else None
         if s.world_version != world_version:
-            hello = self._hello()
-            for number in self._viewers:
-                texts.setdefault(number, []).append(hello)
+            for number in viewers:
+                texts.setdefault(number, []).append(self._hello(number))
             changed = True
         for notice in s.notices:
-            for number in self._viewers:
+            for number in viewers:
                 texts.setdefault(number, []).append(_json({"type": "notice", "message": notice}))
         s.notices.clear()
-        frames = self._encode_frames() if (step is not None or changed) and self._viewers else {}
+        frames = self._encode_frames(viewers) if (step is not None or changed) and viewers else {}
         if (frames or texts) and self._loop is not None:
             with contextlib.suppress(RuntimeError):  # the event loop closed: the server is stopping
                 self._loop.call_soon_threadsafe(self._deliver, frames, texts)
@@ -275,7 +289,7 @@ class CockpitServer(ServerLife):
                     if self._driver == number:
                         self._driver = next(iter(self._viewers), None)
                         s.stop_recording()  # the driving tab went: its log is complete
-                        s.manual.input = NEUTRAL
+                        s.manual.input, s.ack = NEUTRAL, 0  # its hands let go; the next tab counts its inputs from 1
                         if self._driver is not None:
                             log.info("viewer %d drives now", self._driver)
                             texts.setdefault(self._driver, []).append(self._hello(self._driver))
@@ -287,19 +301,20 @@ class CockpitServer(ServerLife):
             else:
                 s.handle(command)
         if views_changed:
-            s.set_views(sorted({c for viewer in self._viewers.values() for c in viewer.views}))
+            with self._lock:
+                shown = {c for viewer in self._viewers.values() for c in viewer.views}
+            s.set_views(sorted(shown))
         return changed
 
-    def _hello(self, number: int | None = None) -> str:
+    def _hello(self, number: int) -> str:
         s = self.session
-        ok, png = cv2.imencode(".png", cv2.cvtColor(s.minimap, cv2.COLOR_RGB2BGR))
-        msg = {"type": "hello", **s.hello(), "map_png": base64.b64encode(png.tobytes()).decode() if ok else None}
-        if number is not None:
-            msg["role"] = "driver" if number == self._driver else "watcher"
-            msg["viewer"] = number
-        return _json(msg)
+        if self._map_png[0] != s.world_version:  # encoded once per track, not per tab
+            ok, png = cv2.imencode(".png", cv2.cvtColor(s.minimap, cv2.COLOR_RGB2BGR))
+            self._map_png = (s.world_version, base64.b64encode(png.tobytes()).decode() if ok else None)
+        role = "driver" if number == self._driver else "watcher"
+        return _json({"type": "hello", **s.hello(), "map_png": self._map_png[1], "role": role, "viewer": number})
 
-    def _encode_frames(self) -> dict[int, bytes]:
+    def _encode_frames(self, viewers: dict[int, _Viewer]) -> dict[int, bytes]:
         """Each view encoded once; one message per viewer with the views it shows and the telemetry."""
         s = self.session
         views = s.frames()
@@ -311,7 +326,7 @@ class CockpitServer(ServerLife):
                 jpegs[name] = buf.tobytes()
         header = {"type": "frame", "telemetry": s.telemetry()}  # its ack: the input the step applied
         out, by_views = {}, {}
-        for number, viewer in list(self._viewers.items()):
+        for number, viewer in viewers.items():
             key = viewer.views
             if key not in by_views:
                 by_views[key] = p.encode_frame(header, {n: jpegs[n] for n in key if n in jpegs})

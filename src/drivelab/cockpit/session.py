@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drivelab.cockpit import protocol as p
-from drivelab.cockpit.manual import NEUTRAL, ManualConfig, ManualPilot
+from drivelab.cockpit.manual import ManualConfig, ManualPilot
 from drivelab.cockpit.modes import Event, Mode, transition
 from drivelab.data.record import Recorder
 from drivelab.driving.agv import WarningPart, draw_fields
@@ -131,7 +131,8 @@ class CockpitSession:
         return self._built[name]
 
     def _new_loop(self, world: p.ChooseWorld, previous: DriveLoop | None) -> DriveLoop:
-        """The drive on ``world``'s track; ``previous`` (the drive before) is closed once the new simulator stands."""
+        """The drive on ``world``'s track; ``previous`` (the drive before) is closed once the new one stands, so a world
+        that cannot be built leaves the session as it was."""
         if world.scenario is not None and world.scenario not in SCENARIOS:
             raise ConfigError(f"unknown scenario {world.scenario!r}; known: none, {', '.join(SCENARIOS)}")
         scenario = ScenarioConfig(world.scenario, seed=world.scenario_seed) if world.scenario else ScenarioConfig()
@@ -141,15 +142,17 @@ class CockpitSession:
         parts: list = [self.warning, self.views]
         if self.recording is not None:
             parts.append(self.recording[1])  # the recording goes on, on the new track (drivelab.json lists both)
+        loop = DriveLoop(sim, _Wheel(self), parts, self.config.intervention if self.mode is Mode.AUTONOMOUS else None)
+        minimap, affine = track_minimap(sim.world, 240)
         if previous is not None:
             self._earlier_interventions += previous.interventions
+            previous.parts.clear()  # its parts go on in the new drive: closing it must not close them
             previous.close()
-        self.world = world
-        self.minimap, self.minimap_affine = track_minimap(sim.world, 240)
+        self.world, self.minimap, self.minimap_affine = world, minimap, affine
         self.world_version += 1
         self._trail = deque(maxlen=max(1, round(self.config.trail_s / sim.config.dt_s)))
         self.last_step = None
-        return DriveLoop(sim, _Wheel(self), parts, self.config.intervention if self.mode is Mode.AUTONOMOUS else None)
+        return loop
 
     @staticmethod
     def _check_rig(pilot: Pilot, sim: Simulator) -> None:
@@ -172,8 +175,9 @@ class CockpitSession:
         """Apply one command of the driving tab; one that cannot be carried out leaves a notice and changes nothing."""
         try:
             self._handle(command)
-        except (ConfigError, ValueError, OSError) as e:
-            self.notify(f"{type(command).__name__}: {e}")
+        except Exception as e:  # noqa: BLE001 - a pilot folder that fails to load, a full disk: the session goes on
+            log.debug("command %s failed", command, exc_info=e)
+            self.notify(f"{type(command).__name__}: {type(e).__name__}: {e}")
 
     def _handle(self, command: p.Command) -> None:
         if isinstance(command, p.SetInput):
@@ -183,10 +187,11 @@ class CockpitSession:
         elif isinstance(command, p.Pause):
             self.paused = command.paused
         elif isinstance(command, p.ResetToLane):
+            self.loop.place_on_lane_center()
             if self.mode is Mode.AUTONOMOUS:
                 self.takeovers += 1  # a person put the pilot's car back: an intervention like any other
                 self.autopilot.reset()
-            self.loop.place_on_lane_center()
+                self.loop.set_intervention(self.config.intervention)  # and the stall window starts again, as after one
             self._trail.clear()
         elif isinstance(command, p.Record):
             self._start_recording() if command.on else self.stop_recording()
@@ -194,8 +199,6 @@ class CockpitSession:
             self._choose_pilot(command.name)
         elif isinstance(command, p.ChooseWorld):
             self.loop = self._new_loop(command, self.loop)
-        elif isinstance(command, p.View):
-            self.set_views(command.cameras)
 
     def set_views(self, names: tuple[str, ...] | list[str]) -> None:
         """The frames the viewers show, together (cameras and ``topdown``); unknown names are refused."""
@@ -215,8 +218,7 @@ class CockpitSession:
         else:
             if self.mode is Mode.AUTONOMOUS and new is Mode.TAKEN_OVER:
                 self.takeovers += 1
-            self.manual.reset()
-            self.manual.input = NEUTRAL  # the person's hands count from their next input
+            self.manual.take(self.last_step.controls if self.last_step is not None else None)
             self.loop.set_intervention(None)
         self.mode = new
 
@@ -239,13 +241,19 @@ class CockpitSession:
         log.info("recording to %s", self.config.record_dir)
 
     def stop_recording(self) -> None:
-        """Finish the log (every row written with its images); nothing happens when not recording."""
+        """Finish the log (every row written with its images); nothing happens when not recording. A recorder that had
+        failed (a full disk) is said so on the page: its log holds the rows written before."""
         if self.recording is None:
             return
         recorder, part = self.recording
         self.recording = None
-        self.loop.remove_part(part)
-        recorder.close()
+        if part in self.loop.parts:
+            self.loop.remove_part(part)
+        try:
+            recorder.close()
+        except Exception as e:  # noqa: BLE001 - the recorder's own failure, reported, not raised
+            self.notify(f"the recording to {self.config.record_dir} failed: {e.__cause__ or e}; its log holds the rows before")
+            return
         log.info("recorded %d frames to %s", recorder.rows, self.config.record_dir)
 
     def notify(self, message: str) -> None:
@@ -272,14 +280,7 @@ class CockpitSession:
         """A step failed (a pilot on a frame, the recorder on a full disk): the log is finished with the rows it has, the
         person gets the car, the clock stops, and the page says what happened."""
         log.error("the drive stopped", exc_info=error)
-        if self.recording is not None:
-            recorder, part = self.recording
-            self.recording = None
-            self.loop.parts.remove(part)
-            try:
-                recorder.close()
-            except Exception as e:  # noqa: BLE001 - the recorder's own failure: its log holds the rows written before it
-                self.notify(f"the recording to {self.config.record_dir} failed: {e.__cause__ or e}; its log holds the rows before")
+        self.stop_recording()
         if self.mode is not Mode.TRAINING:
             self._on_event(Event.TRAIN)
         self.paused = True

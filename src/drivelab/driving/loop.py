@@ -211,9 +211,10 @@ class DriveLoop:
 
     def _stalled(self, window: int) -> bool:
         """Too little progress over the last ``window`` steps, with nothing in the way that the car should wait for."""
-        n, rule, sim = self.index, self.intervention, self.sim
+        rule, sim = self.intervention, self.sim
         assert rule is not None
-        if self._progress_m[n] - self._progress_m[n - window] >= rule.stall_progress_m:
+        # from the end: a step whose part failed (the cockpit goes on after one) appended its progress all the same
+        if self._progress_m[-1] - self._progress_m[-1 - window] >= rule.stall_progress_m:
             return False
         return nearest_in_path(sim.track, sim.scenario, self.gt, sim.config.vehicle, max_distance_m=rule.stall_blocked_m) is None
 

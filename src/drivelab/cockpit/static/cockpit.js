@@ -52,10 +52,11 @@ function sendInput(pressed) {
 
 function isTyping(e) {
   const t = e.target;
-  return t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA");
+  return t && ((t.tagName === "INPUT" && (t.type === "text" || t.type === "number")) || t.tagName === "TEXTAREA");
 }
 
 document.addEventListener("keydown", (e) => {
+  if (e.ctrlKey || e.metaKey || e.altKey) return; // the browser's shortcuts (Ctrl+R reloads, Ctrl+C copies), not the car's
   if (isTyping(e) || cockpit.role !== "driver") return;
   const k = KEYS[e.code];
   if (k) {
@@ -74,7 +75,14 @@ document.addEventListener("keyup", (e) => {
   const k = KEYS[e.code];
   if (k && held.delete(k)) sendInput(false);
 });
-window.addEventListener("blur", () => { held.clear(); mouseAxis = null; sendInput(false); }); // no key stuck down
+function letGo() { // no key, button or trigger stuck down when the page loses them
+  held.clear();
+  mouseAxis = null;
+  pad = { axis: null, throttle: 0, brake: 0 };
+  sendInput(false);
+}
+window.addEventListener("blur", letGo);
+window.addEventListener("gamepaddisconnected", letGo);
 
 const cameras = $("cameras");
 function mouseSteer(e) {
@@ -91,13 +99,16 @@ function pollGamepad() {
   if (pads.length && cockpit.role === "driver") {
     const g = pads[0];
     const x = g.axes.length ? g.axes[0] : 0;
-    const axis = Math.abs(x) > 0.06 ? Math.max(-1, Math.min(1, x)) : 0;
+    const axis = Math.abs(x) > 0.06 ? Math.max(-1, Math.min(1, x)) : null; // at rest: the keys steer
     const value = (i) => (g.buttons[i] ? g.buttons[i].value : 0);
     const next = { axis, throttle: value(7), brake: value(6) };
-    if (Math.abs(next.axis - (pad.axis || 0)) > 0.01 || Math.abs(next.throttle - pad.throttle) > 0.01 || Math.abs(next.brake - pad.brake) > 0.01) {
+    const moved = (a, b) => (a === null) !== (b === null) || Math.abs((a || 0) - (b || 0)) > 0.01;
+    if (moved(next.axis, pad.axis) || moved(next.throttle, pad.throttle) || moved(next.brake, pad.brake)) {
       pad = next;
       sendInput(false);
     }
+  } else if (pad.axis !== null || pad.throttle || pad.brake) {
+    letGo(); // the pad went: none of its last positions stays applied
   }
   requestAnimationFrame(pollGamepad);
 }
@@ -184,6 +195,10 @@ const sign = (x, digits) => (x >= 0 ? "+" : "") + x.toFixed(digits);
 const MODES = { training: "training mode", autonomous: "autonomous: ", taken_over: "taken over from " };
 
 function showTelemetry(t) {
+  if (cockpit.telemetry && cockpit.telemetry.mode !== t.mode) {
+    lastSent = ""; // a change of mode lets go of the person's hands on the server: say again what they hold
+    sendInput(false);
+  }
   cockpit.telemetry = t;
   const driver = cockpit.role === "driver";
   setText("t-speed", t.speed_mph.toFixed(1));
@@ -222,20 +237,31 @@ function showTelemetry(t) {
 }
 
 const utf8 = new TextDecoder();
+let framesReceived = 0;
+let newestDrawn = 0;
 async function onFrame(buffer) {
-  const n = new DataView(buffer).getUint32(0, true);
-  const header = JSON.parse(utf8.decode(new Uint8Array(buffer, 4, n)));
-  let at = 4 + n;
-  const draws = [];
-  for (const [name, size] of header.images) {
-    const blob = new Blob([new Uint8Array(buffer, at, size)], { type: "image/jpeg" });
-    at += size;
-    const canvas = $("view-" + name);
-    if (canvas) draws.push(createImageBitmap(blob).then((bmp) => { canvas.getContext("2d").drawImage(bmp, 0, 0, canvas.width, canvas.height); bmp.close(); }));
+  const number = ++framesReceived;
+  let header;
+  try {
+    const n = new DataView(buffer).getUint32(0, true);
+    header = JSON.parse(utf8.decode(new Uint8Array(buffer, 4, n)));
+    let at = 4 + n;
+    const decoded = [];
+    for (const [name, size] of header.images) {
+      const canvas = $("view-" + name);
+      if (canvas) decoded.push([canvas, createImageBitmap(new Blob([new Uint8Array(buffer, at, size)], { type: "image/jpeg" }))]);
+      at += size;
+    }
+    const bitmaps = await Promise.all(decoded.map(([, bmp]) => bmp));
+    if (number > newestDrawn) { // two frames decode at once: an older one never covers a newer one
+      newestDrawn = number;
+      decoded.forEach(([canvas], i) => canvas.getContext("2d").drawImage(bitmaps[i], 0, 0, canvas.width, canvas.height));
+      showTelemetry(header.telemetry);
+    }
+    bitmaps.forEach((b) => b.close());
+  } finally {
+    send({ type: "drawn" }); // the server sends the next frame only to a page that keeps up; a broken one too
   }
-  showTelemetry(header.telemetry);
-  await Promise.all(draws);
-  send({ type: "drawn" }); // the server sends the next frame only to a page that keeps up
   const now = performance.now();
   for (const [s, t0] of pressedAt) {
     if (s <= header.telemetry.ack) { cockpit.latencies_ms.push(now - t0); pressedAt.delete(s); }
@@ -259,7 +285,12 @@ function notice(text) {
 function connect() {
   ws = new WebSocket(`ws://${location.host}/ws`);
   ws.binaryType = "arraybuffer";
-  ws.onopen = () => { cockpit.connected = true; $("connection").textContent = "connected"; $("connection").className = "badge on"; };
+  ws.onopen = () => {
+    cockpit.connected = true;
+    lastSent = ""; // a new connection knows nothing of the hands yet
+    $("connection").textContent = "connected";
+    $("connection").className = "badge on";
+  };
   ws.onclose = () => {
     cockpit.connected = false;
     $("connection").textContent = "disconnected: retrying";
@@ -289,8 +320,9 @@ $("btn-load").addEventListener("click", () => send({
   scenery: $("w-scenery").checked, shadows: $("w-shadows").checked,
   vary_lighting: $("w-lighting").checked, vary_palette: $("w-palette").checked,
 }));
-// buttons keep no focus: the arrow keys drive the car, not the last button clicked
+// buttons, boxes and lists keep no focus: the arrow keys drive the car, not the last control clicked
 for (const b of document.querySelectorAll("button")) b.addEventListener("mouseup", () => b.blur());
+for (const c of document.querySelectorAll("input[type=checkbox], select")) c.addEventListener("change", () => c.blur());
 
 connect();
 requestAnimationFrame(pollGamepad);
