@@ -58,6 +58,15 @@ def test_a_held_key_ramps_the_steering_and_a_released_one_lets_it_come_back():
     assert back[9] == pytest.approx(0.0, abs=1e-9) and back[-1] == 0.0  # back to center in 1/3 s, and not past it
 
 
+def test_hands_not_heard_of_let_go(tmp_path):
+    s = session(tmp_path)
+    drive(s, 1.0, ManualInput(throttle=1.0))
+    assert s.manual.input.throttle == 1.0
+    drive(s, 0.6)  # 1.6 s since the last input message: a page that froze with the key down
+    assert s.manual.input == ManualInput() and any("let go" in n for n in s.notices)
+    s.close()
+
+
 def test_steering_is_limited_with_speed_to_the_lateral_acceleration():
     m = ManualPilot(ManualConfig(max_lateral_accel_mps2=6.0))
     assert m.steering_limit(3.0) == 1.0  # slow: full lock

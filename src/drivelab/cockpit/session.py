@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drivelab.cockpit import protocol as p
-from drivelab.cockpit.manual import ManualConfig, ManualPilot
+from drivelab.cockpit.manual import NEUTRAL, ManualConfig, ManualPilot
 from drivelab.cockpit.modes import Event, Mode, transition
 from drivelab.data.record import Recorder
 from drivelab.driving.agv import WarningPart, draw_fields
@@ -51,6 +51,7 @@ class CockpitConfig:
     topdown_px: int = 240
     topdown_span_m: float = 50.0
     trail_s: float = 20.0  #: how much of the car's path the top-down view draws
+    hands_timeout_s: float = 1.5  #: the person's input lets go after this long without a message (the page repeats it)
 
 
 class _Views(BasePart):
@@ -115,6 +116,7 @@ class CockpitSession:
         self._trail: deque[tuple[float, float]] = deque()
         self.last_step: Step | None = None
         self.loop = self._new_loop(c.world, None)
+        self._input_s = 0.0  # simulated time of the last input message
 
     # --- pilots and worlds ------------------------------------------------------------------------
     def _pilot_name(self, name: str) -> str:
@@ -182,6 +184,7 @@ class CockpitSession:
     def _handle(self, command: p.Command) -> None:
         if isinstance(command, p.SetInput):
             self.manual.input, self.ack = command.input, command.seq
+            self._input_s = self.loop.gt.time_s
         elif isinstance(command, p.ModeEvent):
             self._on_event(command.event)
         elif isinstance(command, p.Pause):
@@ -265,6 +268,10 @@ class CockpitSession:
         """One simulator step, unless paused. Nothing that fails in a step ends the session: see :meth:`_failed`."""
         if self.paused:
             return None
+        if self.manual.input != NEUTRAL and self.loop.gt.time_s - self._input_s > self.config.hands_timeout_s:
+            # a dead man's switch: a tab that froze with a key down (the page repeats what is held) lets go
+            self.manual.input = NEUTRAL
+            self.notify(f"no input for {self.config.hands_timeout_s:g} s: the person's hands let go")
         try:
             step = self.loop.step()
         except Exception as e:  # noqa: BLE001 - a pilot or a part that fails on one step must not end the session

@@ -324,5 +324,10 @@ $("btn-load").addEventListener("click", () => send({
 for (const b of document.querySelectorAll("button")) b.addEventListener("mouseup", () => b.blur());
 for (const c of document.querySelectorAll("input[type=checkbox], select")) c.addEventListener("change", () => c.blur());
 
+// what is held is said again every 0.4 s: the server lets go of hands it has not heard of for 1.5 s
+setInterval(() => {
+  if (held.size || mouseAxis !== null || pad.axis !== null || pad.throttle || pad.brake) { lastSent = ""; sendInput(false); }
+}, 400);
+
 connect();
 requestAnimationFrame(pollGamepad);
