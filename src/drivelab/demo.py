@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from drivelab.data.augment import AugmentConfig
+from drivelab.data.frame_cache import CACHE_DIR
 from drivelab.demo_report import SUMMARY_PLOT, DemoPilot, plot_pilots, write_report
 from drivelab.errors import ConfigError
 from drivelab.sim.world import WorldConfig
@@ -199,6 +200,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: bo
     tcfg = TrainConfig(epochs=cfg.epochs, patience=cfg.patience, seed=cfg.seed, augment=cfg.augment)
     res = train([out / "data"], model_dir, tcfg, progress=progress, log_fn=lambda m: log("      " + m))
     times["train"] = time.perf_counter() - t
+    # the decoded frames sped the epochs up and are needed no more: 4.7 GB for the default demo, against 0.4 GB of JPEGs
+    shutil.rmtree(out / "data" / CACHE_DIR, ignore_errors=True)
 
     t = time.perf_counter()
     log(f"[4/{n}] evaluating on held-out tracks {cfg.eval_tracks[0]}..{cfg.eval_tracks[-1]} at {cfg.drive_speed_mph} mph")

@@ -94,6 +94,7 @@ def test_demo_smoke_writes_a_valid_report(tiny_demo):
     for f in ("pilots/pilotnet/model.onnx", "pilots/pilotnet/loss.png", "pilots/dqn-pre-cnn/learning_curve.png"):
         assert (demo / f).stat().st_size > 0, f
     assert sorted(p.name for p in demo.iterdir() if p.is_dir()) == ["analysis", "data", "evaluation", "pilots"]
+    assert not (demo / "data" / ".drivelab_cache").exists()  # the training's decoded frames are not left behind
     assert not list((demo / "evaluation").glob("trajectory_track*.png"))  # one summary plot and the worst tracks instead
     ev = json.loads((demo / "evaluation" / "evaluation.json").read_text())
     assert [p["pilot"] for p in ev["pilots"]] == ["cloned PilotNet (this demo)", "expert"]
