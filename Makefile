@@ -9,7 +9,7 @@ DEMO_OUT ?= demo_out
 # the suite in this many worker processes, a test module each at a time (its fixtures built once); 2 = the project's cores
 TEST_JOBS ?= 2
 
-EXTRAS := rl,bridge,cockpit,test,lint,bench
+EXTRAS := rl,bridge,cockpit,ray,test,lint,bench
 
 .PHONY: demo test lint install install-test browser bench clean
 
