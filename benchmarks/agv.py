@@ -16,17 +16,10 @@ import time
 from pathlib import Path
 
 from drivelab.cli.common import seed_range, track_range
-from drivelab.driving.agv import (
-    SCENARIO_RULE,
-    ReturnToLane,
-    ScenarioEvaluation,
-    ScenarioRun,
-    agv_table,
-    evaluate_scenarios,
-    write_agv_json,
-)
 from drivelab.driving.evaluate import table
 from drivelab.driving.pilots import pilot_spec
+from drivelab.driving.scenario_metrics import SCENARIO_RULE, ReturnToLane, ScenarioEvaluation, ScenarioRun
+from drivelab.driving.scenario_report import agv_table, evaluate_scenarios, write_agv_json
 from drivelab.sim.scenario import NAMED_SCENARIOS
 from drivelab.sim.simulator import SimConfig
 from drivelab.sim.world import WorldConfig

@@ -17,8 +17,9 @@ import cv2
 import numpy as np
 
 from drivelab.agv.perception import PerceptionEstimator
-from drivelab.driving.agv import ObstacleEstimate, run_scenario
 from drivelab.driving.pilots import pilot_spec
+from drivelab.driving.scenario_metrics import run_scenario
+from drivelab.driving.warning import ObstacleEstimate
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.sim.world import WorldConfig

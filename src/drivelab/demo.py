@@ -287,7 +287,7 @@ def _summary(cfg: DemoConfig, times: dict, rec: dict, res, pilots: list[DemoPilo
         }
     }
     if agv is not None:
-        from drivelab.driving.agv import json_clean
+        from drivelab.driving.scenario_report import json_clean
 
         folders = {CLONED_LABEL: cloned.folder}
         sections["obstacles"] = {
@@ -311,7 +311,9 @@ AGV_VIDEO_MARGIN_M = 35.0  #: the obstacle video starts this far before the firs
 def _agv_stage(out: Path, cfg: DemoConfig, k: int, n: int, times: dict, progress: bool, log) -> dict:  # noqa: ANN001
     """Obstacles on a held-out track: the avoiding expert, the cloned model and the plain expert in every scenario, one filmed pass."""
     from drivelab.driving import PilotOptions, VideoPart, pilot_spec
-    from drivelab.driving.agv import WarningPart, agv_table, evaluate_scenarios, run_scenario, write_agv_json
+    from drivelab.driving.scenario_metrics import run_scenario
+    from drivelab.driving.scenario_report import agv_table, evaluate_scenarios, write_agv_json
+    from drivelab.driving.warning import WarningPart
     from drivelab.sim.scenario import ScenarioConfig
     from drivelab.sim.simulator import Simulator
     from drivelab.types import MPH_TO_MPS

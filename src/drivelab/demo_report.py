@@ -140,8 +140,8 @@ def _agv_section(cfg, agv: dict | None) -> str:  # noqa: ANN001
     """The obstacle scenarios: one row per scenario and pilot, and the filmed pass."""
     if agv is None:
         return ""
-    from drivelab.driving.agv import ScenarioEvaluation
-    from drivelab.driving.agv import format_or_dash as num
+    from drivelab.driving.scenario_metrics import ScenarioEvaluation
+    from drivelab.driving.scenario_report import format_or_dash as num
     from drivelab.sim.scenario import scenario_info
 
     head = [

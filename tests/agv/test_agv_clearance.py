@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from drivelab.driving.agv import ScenarioMetricsPart
 from drivelab.driving.loop import Step
+from drivelab.driving.scenario_metrics import ScenarioMetricsPart
 from drivelab.sim.avoidance import body_gap_m, footprint_half
 from drivelab.sim.scenario import Obstacle, Scenario
 from drivelab.sim.simulator import SimConfig, Simulator, rects_gap_m

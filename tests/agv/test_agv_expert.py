@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from drivelab.driving import ExpertPilot, drive
-from drivelab.driving.agv import ScenarioMetricsPart, WarningConfig, route_time_limit_s, run_scenario
 from drivelab.driving.pilots import AvoidingExpertPilot, pilot_spec
+from drivelab.driving.scenario_metrics import ScenarioMetricsPart, route_time_limit_s, run_scenario
+from drivelab.driving.warning import WarningConfig
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Obstacle, Scenario
@@ -103,7 +104,7 @@ class _OutOfTheOtherLane:
 
 @pytest.mark.parametrize("from_s_m", [46.0, 34.0], ids=["after-the-box", "beside-it"])
 def test_a_pass_the_safety_driver_ends_is_no_return(sim: Simulator, from_s_m: float) -> None:
-    from drivelab.driving.agv import SCENARIO_RULE, ScenarioEvaluation, ScenarioRun
+    from drivelab.driving.scenario_metrics import SCENARIO_RULE, ScenarioEvaluation, ScenarioRun
 
     lane = sim.track.lane_offset_m
     sc = Scenario("one box", (Obstacle("box", 40.0, lane),), route_m=90.0)

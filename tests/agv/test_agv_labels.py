@@ -13,8 +13,8 @@ from drivelab.cli import main
 from drivelab.data.reader import read_log, read_obstacle_labels
 from drivelab.data.record import Recorder
 from drivelab.driving import RecorderPart, drive
-from drivelab.driving.agv import WarningPart, draw_fields
 from drivelab.driving.pilots import AvoidingExpertPilot
+from drivelab.driving.warning import WarningPart, draw_fields
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Obstacle, Scenario
 from drivelab.sim.simulator import SimConfig, Simulator

@@ -21,7 +21,7 @@ from drivelab.agv.pilot import (
     SpeedPolicyConfig,
     write_pilot_card,
 )
-from drivelab.driving.agv import ObstacleEstimate
+from drivelab.driving.warning import ObstacleEstimate
 from drivelab.errors import ConfigError, FileFormatError, MissingFileError
 from drivelab.types import MPH_TO_MPS, Controls, Observation
 

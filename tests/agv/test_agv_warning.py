@@ -7,16 +7,9 @@ import math
 import pytest
 
 from drivelab.driving import drive
-from drivelab.driving.agv import (
-    GroundTruthEstimator,
-    ObstacleEstimate,
-    WarningConfig,
-    WarningLogic,
-    WarningPart,
-    driving_score,
-    run_scenario,
-)
 from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
+from drivelab.driving.scenario_metrics import driving_score, run_scenario
+from drivelab.driving.warning import GroundTruthEstimator, ObstacleEstimate, WarningConfig, WarningLogic, WarningPart
 from drivelab.sim.avoidance import nearest_in_path, obstacle_groups
 from drivelab.sim.expert import ExpertConfig
 from drivelab.sim.scenario import Obstacle, Scenario

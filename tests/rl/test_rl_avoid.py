@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from drivelab.driving.agv import run_scenario
+from drivelab.driving.scenario_metrics import run_scenario
 from drivelab.rl.options import TrainOptions
 from drivelab.rl.pilot import RLPilot
 from drivelab.rl.train import train

@@ -8,7 +8,7 @@ lane it would return to is free. It is trained on frames the simulator labels it
 ground truth the recorder writes to ``obstacles.csv`` (:func:`drivelab.sim.avoidance.nearest_in_path`)
 — collected from the avoiding expert's drives over training tracks and scenario seeds, with
 steering noise so that the car is not always centred. :class:`PerceptionEstimator` is the
-:class:`drivelab.driving.agv.ObstacleEstimator` the warning logic runs on.
+:class:`drivelab.driving.warning.ObstacleEstimator` the warning logic runs on.
 
 A model folder holds ``model.safetensors`` and ``model.json`` (architecture, input size,
 range, threshold, training settings): loading never executes code from it.
@@ -30,9 +30,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from drivelab.driving.agv import ObstacleEstimate
 from drivelab.driving.loop import BasePart, Step, drive
 from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
+from drivelab.driving.warning import ObstacleEstimate
 from drivelab.errors import FileFormatError, MissingFileError
 from drivelab.sim.avoidance import ObstacleAhead, nearest_in_lane, nearest_in_path
 from drivelab.sim.expert import ExpertConfig
@@ -598,14 +598,14 @@ def calibrate(
     The avoiding expert drives each (track, scenario, seed) once while the network's raw outputs
     are traced; then the drive is replayed (the expert's driving does not depend on the warning,
     so the replay is the same drive) with each threshold through the real
-    :class:`~drivelab.driving.agv.WarningPart`. The choice: among thresholds with at most
+    :class:`~drivelab.driving.warning.WarningPart`. The choice: among thresholds with at most
     ``max_false_per_km`` false warnings per km, the fewest missed hazards (obstacle groups), then the longest
     worst lead time, then the higher threshold; if none is that quiet, the quietest.
     """
     from tqdm import tqdm
 
     from drivelab.agv.record import check_training_split, scenario_drives
-    from drivelab.driving.agv import WarningPart
+    from drivelab.driving.warning import WarningPart
 
     check_training_split(tracks, seeds, "perception calibration")
 

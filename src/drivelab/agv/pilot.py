@@ -24,7 +24,7 @@ A pilot folder (kind ``agv-camera``) holds
   in-path estimate and distance drive the speed: :class:`SpeedPolicy` caps the speed so the car
   can always stop ``gap_m`` before an obstacle that stays in its path (a blocked road: it
   stops and waits; a slower car: it follows, the cap settling where the gap holds), and brakes
-  in the protective field of :class:`~drivelab.driving.agv.WarningLogic`. An obstacle the
+  in the protective field of :class:`~drivelab.driving.warning.WarningLogic`. An obstacle the
   steering has moved away from leaves the path, and the cap lifts.
 
 Why two steering networks: one frame cannot tell the plateau of a pass (the obstacle beside the
@@ -63,9 +63,9 @@ from drivelab import _validate as v
 from drivelab.agv.perception import PerceptionEstimator
 from drivelab.cloning.pilot import ModelPilot, SteeringModel
 from drivelab.data.augment import shift_viewpoint
-from drivelab.driving.agv import ObstacleEstimate, WarningLogic
 from drivelab.driving.pilots import PilotKind, PilotOptions
 from drivelab.driving.speed import split_throttle
+from drivelab.driving.warning import ObstacleEstimate, WarningLogic
 from drivelab.errors import FileFormatError, MissingFileError
 from drivelab.sim.camera import Camera, CameraConfig
 from drivelab.types import MPH_TO_MPS, Controls, Observation

@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from drivelab.data.record import Recorder
-from drivelab.driving.agv import route_time_limit_s
 from drivelab.driving.loop import drive
 from drivelab.driving.parts import AvoidingExpertLabelPart, RecorderPart
 from drivelab.driving.pilots import AvoidingExpertPilot, PilotSpec
+from drivelab.driving.scenario_metrics import route_time_limit_s
 from drivelab.errors import ConfigError, FileFormatError, MissingFileError
 from drivelab.sim.camera import select_cameras
 from drivelab.sim.expert import ExpertConfig

@@ -17,8 +17,8 @@ import os
 
 from drivelab._io import atomic_write_text
 from drivelab.agv.pilot import CameraAvoidingPilot
-from drivelab.driving.agv import ObstacleEstimate
 from drivelab.driving.loop import BasePart, Step
+from drivelab.driving.warning import ObstacleEstimate
 from drivelab.sim.avoidance import nearest_in_lane, nearest_in_path
 from drivelab.sim.simulator import Simulator
 

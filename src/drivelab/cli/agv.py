@@ -547,7 +547,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
 
     from drivelab.agv.pilot import CameraAvoidingPilot
     from drivelab.agv.trace import PilotTracePart
-    from drivelab.driving.agv import run_scenario
+    from drivelab.driving.scenario_metrics import run_scenario
     from drivelab.sim.scenario import check_scenario_seeds
     from drivelab.sim.simulator import Simulator
     from drivelab.types import MPH_TO_MPS

@@ -76,7 +76,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     else:
         pilot = pilot_spec(which, PilotOptions(speed_mph=args.speed or 9.0, backend=args.backend)).build()
     if args.video and args.scenario:  # an obstacle scenario: the video shows the warning fields and state
-        from drivelab.driving.agv import WarningPart
+        from drivelab.driving.warning import WarningPart
 
         warning = WarningPart()
         parts = [ExpertLabelPart(), warning, VideoPart(args.video, warning=warning)]
@@ -134,7 +134,8 @@ def _evaluate_scenarios(args: argparse.Namespace, specs: list, cfg: object) -> i
     from dataclasses import replace
 
     from drivelab.driving import plot_summary, table, write_json
-    from drivelab.driving.agv import SCENARIO_RULE, agv_table, evaluate_scenarios, write_agv_json
+    from drivelab.driving.scenario_metrics import SCENARIO_RULE
+    from drivelab.driving.scenario_report import agv_table, evaluate_scenarios, write_agv_json
     from drivelab.sim.scenario import NAMED_SCENARIOS, ScenarioConfig, scenario_info
 
     names = list(NAMED_SCENARIOS) if args.scenario == "all" else [args.scenario]

@@ -21,11 +21,11 @@ from drivelab.cockpit import protocol as p
 from drivelab.cockpit.manual import NEUTRAL, ManualConfig, ManualPilot
 from drivelab.cockpit.modes import Event, Mode, transition
 from drivelab.data.record import Recorder
-from drivelab.driving.agv import WarningPart, draw_fields
 from drivelab.driving.interventions import InterventionRule, autonomy
 from drivelab.driving.loop import BasePart, DriveLoop, Step
 from drivelab.driving.parts import RecorderPart
 from drivelab.driving.pilots import BUILTIN_PILOTS, PilotOptions, PilotSpec, pilot_spec
+from drivelab.driving.warning import WarningPart, draw_fields
 from drivelab.errors import ConfigError
 from drivelab.sim.render import track_minimap
 from drivelab.sim.scenario import SCENARIO_INFO, ScenarioConfig

@@ -71,7 +71,7 @@ class VideoPart(BasePart):
         from_s: float = 0.0,
         until_s: float = math.inf,
     ) -> None:
-        """``warning``: a :class:`drivelab.driving.agv.WarningPart` (put it before this part): its fields and state are drawn.
+        """``warning``: a :class:`drivelab.driving.warning.WarningPart` (put it before this part): its fields and state are drawn.
         ``from_s``, ``until_s``: the window of simulated time that is filmed (nothing is rendered for the video outside it;
         the drive itself goes on)."""
         self.path = path
@@ -107,7 +107,7 @@ class VideoPart(BasePart):
         h = cams[0].shape[0]
         topdown = sim.render_topdown(240, 50.0, np.array(self._trail[-600:]))
         if self.warning is not None:
-            from drivelab.driving.agv import draw_fields
+            from drivelab.driving.warning import draw_fields
 
             topdown = draw_fields(topdown, 50.0, sim.config.vehicle, gt.speed_mps, self.warning)
         lines = [
