@@ -1,7 +1,7 @@
 """AGV behaviour on obstacles: pilots over held-out tracks × the named scenarios, with the warning's figures.
 
     python benchmarks/agv.py [--tracks 10020-10039] [--seeds 20000] [--scenarios all] [--pilots expert-avoid expert]
-                             [--warning-model DIR] [--jobs 2] [--json out.json]
+                             [--warning-model DIR] [--jobs 2 | --ray [ADDRESS]] [--json out.json]
     python benchmarks/agv.py --merge a.json b.json       # one table from shards run side by side (e.g. by tracks)
 
 Scenario seeds 20000+ are held out and named by no test. Prints the usual table and the AGV
@@ -15,7 +15,7 @@ import argparse
 import time
 from pathlib import Path
 
-from drivelab.cli.common import seed_range, track_range
+from drivelab.cli.common import add_backend_args, backend_from_args, seed_range, track_range
 from drivelab.driving.evaluate import table
 from drivelab.driving.pilots import pilot_spec
 from drivelab.driving.scenario_metrics import SCENARIO_RULE, ReturnToLane, ScenarioEvaluation, ScenarioRun
@@ -51,49 +51,17 @@ def merged(paths: list[Path]) -> list[ScenarioEvaluation]:
     return list(out.values())
 
 
-def _shard(
-    pilots: list[str], tracks: list[int], names: list[str], seeds: list[int], scenery: bool, model: str | None, progress: bool = False
-) -> list[ScenarioEvaluation]:
-    """Some tracks in this process (pilots are built where they drive: a model does not cross processes)."""
+def run(args: argparse.Namespace, names: list[str], model: str | None) -> list[ScenarioEvaluation]:
+    """Every pilot on tracks x scenarios x seeds, on ``--jobs`` local processes or ``--ray``."""
     estimator = None
     if model is not None:
-        from drivelab.agv.perception import PerceptionEstimator
+        from drivelab.agv.perception import PerceptionSpec
 
-        estimator = lambda: PerceptionEstimator(model)  # noqa: E731
-    cfg = SimConfig(world=WorldConfig(scenery=scenery))
-    return evaluate_scenarios([pilot_spec(p) for p in pilots], tracks, names, seeds, cfg, estimator=estimator, progress=progress)
-
-
-def _one_thread() -> None:
-    """A worker beside others: one torch thread each, not one per core each."""
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def run_sharded(args: argparse.Namespace, names: list[str], model: str | None) -> list[ScenarioEvaluation]:
-    """The tracks split over ``--jobs`` processes, the runs put back in track order per pilot."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    from tqdm import tqdm
-
-    jobs = min(args.jobs, len(args.tracks))
-    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-    out: dict[str, ScenarioEvaluation] = {}
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_one_thread) as pool:
-        futures = [pool.submit(_shard, args.pilots, [t], names, args.seeds, not args.no_scenery, model) for t in args.tracks]
-        try:
-            results = [f.result() for f in tqdm(futures, unit="track", desc=f"scenarios ({jobs} processes)")]
-        except BaseException:
-            pool.shutdown(cancel_futures=True)
-            raise
-        for evals in results:
-            for e in evals:
-                ev = out.setdefault(e.pilot, ScenarioEvaluation(e.pilot, []))
-                ev.runs.extend(e.runs)
-                ev.drives.extend(e.drives)
-    return list(out.values())
+        estimator = PerceptionSpec(str(model))
+    cfg = SimConfig(world=WorldConfig(scenery=not args.no_scenery))
+    specs = [pilot_spec(p) for p in args.pilots]
+    backend = backend_from_args(args)
+    return evaluate_scenarios(specs, args.tracks, names, args.seeds, cfg, estimator=estimator, backend=backend)
 
 
 def main() -> None:
@@ -104,7 +72,7 @@ def main() -> None:
     ap.add_argument("--pilots", nargs="+", default=["expert-avoid", "expert"])
     ap.add_argument("--warning-model", type=Path, default=None, help="an obstacle perception model: the warning runs on the camera")
     ap.add_argument("--no-scenery", action="store_true")
-    ap.add_argument("--jobs", type=int, default=1, help="processes, one track at a time each (default 1)")
+    add_backend_args(ap)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--merge", type=Path, nargs="+", default=None, help="print one AGV table from these --json files and exit")
     args = ap.parse_args()
@@ -114,16 +82,11 @@ def main() -> None:
         print(f"\n{sum(len(e.runs) for e in evals)} scenario runs from {len(args.merge)} files")
         return
     names = list(NAMED_SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
-    if args.jobs < 1:
-        ap.error(f"--jobs must be >= 1, got {args.jobs}")
     if not args.tracks:
         ap.error("--tracks names no track")
     t0 = time.monotonic()
     model = None if args.warning_model is None else str(args.warning_model)
-    if args.jobs > 1:
-        evals = run_sharded(args, names, model)
-    else:
-        evals = _shard(args.pilots, args.tracks, names, args.seeds, not args.no_scenery, model, progress=True)
+    evals = run(args, names, model)
     wall = time.monotonic() - t0
     print(table([e.evaluation(SCENARIO_RULE) for e in evals]))
     print()

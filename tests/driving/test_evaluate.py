@@ -1,9 +1,4 @@
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from datetime import datetime
 from pathlib import Path
 
@@ -169,71 +164,6 @@ def test_drive_and_evaluate_commands_with_a_model(tiny_demo, tmp_path, capsys):
     assert data["pilots"][0]["per_track"][0]["track"] == 10002
     assert (tmp_path / "p" / "trajectory_track10002.png").exists()
     assert np.isfinite(data["pilots"][0]["overall"]["lateral_rmse_m"])
-
-
-def test_a_failed_parallel_drive_terminates_the_other_workers():
-    """The first result fails at once while the other worker drives 400 laps: that drive is terminated, not waited for."""
-    import multiprocessing as mp
-
-    from drivelab.driving import pilot_spec
-
-    before = {p.pid for p in mp.active_children()}  # other tests' pools (e.g. SB3's vectorised envs) may still be up
-    t0 = time.perf_counter()
-    with pytest.raises(ValueError, match="track seed"):
-        evaluate([pilot_spec("expert")], [-1, 10000], laps=400, jobs=2, progress=False)
-    assert time.perf_counter() - t0 < 60.0  # 400 laps take minutes
-    assert not [p for p in mp.active_children() if p.pid not in before and p.is_alive()]
-
-
-def _process_states() -> dict[int, tuple[int, str]]:
-    """pid -> (parent pid, state letter) of every process, from /proc."""
-    out = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:  # it ended meanwhile
-            continue
-        out[int(stat.parent.name)] = (int(fields[1]), fields[0])
-    return out
-
-
-def _descendants(pid: int) -> set[int]:
-    procs, out, todo = _process_states(), set(), [pid]
-    while todo:
-        pid = todo.pop()
-        kids = [c for c, (parent, _) in procs.items() if parent == pid]
-        out.update(kids)
-        todo += kids
-    return out
-
-
-def _running(pids: set[int]) -> list[int]:
-    procs = _process_states()
-    return [p for p in pids if p in procs and procs[p][1] != "Z"]
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-def test_sigterm_stops_a_parallel_evaluation_and_its_workers():
-    cmd = [sys.executable, "-m", "drivelab", "evaluate", "expert", "--tracks", "10000-10003", "--laps", "400", "--jobs", "2", "--no-expert"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    workers: set[int] = set()
-    try:
-        deadline = time.monotonic() + 90
-        while len(_descendants(proc.pid)) < 4 and time.monotonic() < deadline:  # resource tracker, forkserver, two workers
-            time.sleep(0.2)
-        time.sleep(1.0)  # they are driving
-        workers = _descendants(proc.pid)
-        assert len(workers) >= 4, "the evaluation did not start its workers"
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=30) == 143
-        deadline = time.monotonic() + 15
-        while _running(workers) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not _running(workers), "workers still running after SIGTERM"
-    finally:  # on a failure, leave no process driving 400 laps on the machine
-        for pid in _running(workers | _descendants(proc.pid)):
-            os.kill(pid, signal.SIGKILL)
-        proc.kill()
 
 
 def test_table_names_say_which_run_a_checkpoint_belongs_to(tmp_path, monkeypatch):

@@ -489,6 +489,17 @@ def load(folder: str | os.PathLike[str]) -> tuple[ObstacleNet, PerceptionCard]:
     return net, card
 
 
+@dataclass(frozen=True)
+class PerceptionSpec:
+    """The recipe of a :class:`PerceptionEstimator` (a model folder), for episodes that run elsewhere
+    (:mod:`drivelab.driving.episodes`: its folder travels with it to a Ray worker)."""
+
+    path: str
+
+    def build(self) -> PerceptionEstimator:
+        return PerceptionEstimator(self.path)
+
+
 class PerceptionEstimator:
     """The camera model as the warning's estimator (center camera only, no ground truth).
 

@@ -10,6 +10,7 @@ from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from drivelab.driving.backends import Backend
     from drivelab.sim.simulator import SimConfig
 
 
@@ -47,6 +48,30 @@ def seed_range(text: str) -> list[int]:
 
 #: the PilotNet training options that ``drivelab train`` and ``drivelab agv train-pilot`` share (TrainConfig fields)
 TRAINING_ARGS = ("epochs", "batch", "lr", "val", "seed", "patience", "balance", "workers")
+
+
+def add_backend_args(p: argparse.ArgumentParser, what: str = "drives") -> None:
+    """``--jobs N`` (local processes) and ``--ray [ADDRESS]`` (a Ray cluster, or a local Ray instance)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--jobs", type=int, default=1, help=f"run the {what} in this many local processes (default 1: in this one)")
+    g.add_argument(
+        "--ray",
+        nargs="?",
+        const=True,
+        default=None,
+        metavar="ADDRESS",
+        help=f"run the {what} as Ray tasks: on the cluster at ADDRESS (ray start --head prints it), or without one on a local "
+        "Ray instance; needs pip install -e '.[ray]' (docs/scale.md)",
+    )
+
+
+def backend_from_args(args: argparse.Namespace) -> Backend:
+    """The episode backend of :func:`add_backend_args`' flags."""
+    from drivelab.driving.backends import backend_for
+
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    return backend_for(args.jobs, args.ray)
 
 
 def training_fields(args: argparse.Namespace) -> dict[str, object]:

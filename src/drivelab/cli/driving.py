@@ -7,7 +7,15 @@ import json
 import sys
 from pathlib import Path
 
-from drivelab.cli.common import add_pilot_options, add_world_args, seed_range, sim_config_from_args, track_range
+from drivelab.cli.common import (
+    add_backend_args,
+    add_pilot_options,
+    add_world_args,
+    backend_from_args,
+    seed_range,
+    sim_config_from_args,
+    track_range,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plots", type=Path, default=None, help="folder for per-track trajectory plots and summary.png")
     p.add_argument("--no-expert", action="store_true", help="no expert reference row unless 'expert' is named")
-    p.add_argument("--jobs", type=int, default=1, help="drive this many tracks at once (processes)")
+    add_backend_args(p)
     p.add_argument("--max-seconds", type=float, default=None, help="stop each drive after this much simulated time")
     p.add_argument(
         "--scenario-seeds",
@@ -109,14 +117,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     specs = [pilot_spec(n, options) for n in names]
     cfg = sim_config_from_args(args)
     if args.scenario is not None:
-        if args.jobs > 1 or args.laps != 1 or args.obstacles:
-            print("drivelab evaluate: --scenario runs each route once in one process; drop --jobs, --laps and --obstacles", file=sys.stderr)
+        if args.laps != 1 or args.obstacles:
+            print(
+                "drivelab evaluate: --scenario drives each route once, with its own obstacles; drop --laps and --obstacles", file=sys.stderr
+            )
             return 2
         return _evaluate_scenarios(args, specs, cfg)
     if args.scenario_seeds is not None:
         print("drivelab evaluate: --scenario-seeds needs --scenario NAME", file=sys.stderr)
         return 2
-    evals = evaluate(specs, args.tracks, args.laps, sim_config=cfg, max_seconds=args.max_seconds, jobs=args.jobs)
+    evals = evaluate(specs, args.tracks, args.laps, sim_config=cfg, max_seconds=args.max_seconds, backend=backend_from_args(args))
     print(table(evals))
     if args.json:
         write_json(evals, args.json, cfg)
@@ -143,7 +153,7 @@ def _evaluate_scenarios(args: argparse.Namespace, specs: list, cfg: object) -> i
         scenario_info(n)  # unknown names list the valid ones
     seeds = args.scenario_seeds if args.scenario_seeds is not None else list(range(10000, 10005))
     cfg = replace(cfg, scenario=ScenarioConfig())  # type: ignore[type-var]  # each run sets its own scenario
-    evals = evaluate_scenarios(specs, args.tracks, names, seeds, cfg, max_seconds=args.max_seconds)
+    evals = evaluate_scenarios(specs, args.tracks, names, seeds, cfg, max_seconds=args.max_seconds, backend=backend_from_args(args))
     plain = [e.evaluation(SCENARIO_RULE) for e in evals]
     print(f"{len(args.tracks)} tracks x {len(names)} scenario(s) x {len(seeds)} seeds; the safety driver intervenes off the road only")
     print(table(plain))

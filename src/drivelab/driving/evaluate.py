@@ -10,79 +10,22 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from drivelab._io import atomic_write_text
-from drivelab.driving.interventions import InterventionRule, autonomy
-from drivelab.driving.loop import DriveResult, drive
+from drivelab.driving.backends import Backend, InProcess, backend_for, run_episodes
+from drivelab.driving.episodes import BuiltPilot, Episode
+from drivelab.driving.interventions import InterventionRule
+from drivelab.driving.loop import DriveResult
 from drivelab.driving.pilots import PilotSpec
-from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.driving.results import Evaluation, unique_names
+from drivelab.sim.simulator import SimConfig
 from drivelab.types import Pilot
 
-
-@dataclass
-class Evaluation:
-    pilot: str
-    results: list[DriveResult]
-    rule: InterventionRule = field(default_factory=InterventionRule)
-
-    def overall(self) -> dict[str, float]:
-        r = self.results
-        elapsed = sum(x.elapsed_s for x in r)
-        n = sum(x.interventions for x in r)
-        steps = sum(x.steps for x in r)
-        return {
-            "tracks": len(r),
-            "elapsed_s": elapsed,
-            "interventions": n,
-            "stalls": sum(x.stalls for x in r),
-            "autonomy_pct": autonomy(n, elapsed, self.rule.penalty_s) if elapsed > 0 else 0.0,
-            "mean_track_autonomy_pct": float(np.mean([x.autonomy_pct for x in r])) if r else 0.0,
-            "clean_laps": sum(x.clean_laps for x in r),
-            "laps_completed": sum(x.laps_completed for x in r),
-            "lateral_rmse_m": float(np.sqrt(sum(x.rmse_offset_m**2 * x.steps for x in r) / max(steps, 1))),
-            "max_abs_offset_m": max((x.max_abs_offset_m for x in r), default=0.0),
-            "mean_speed_mph": float(sum(x.mean_speed_mph * x.steps for x in r) / max(steps, 1)),
-        }
-
-    def to_json(self) -> dict:
-        return {"pilot": self.pilot, "overall": self.overall(), "per_track": [x.summary() for x in self.results]}
-
-
-def unique_names(specs: Sequence[PilotSpec | Pilot]) -> list[str]:
-    """Table names of the pilots: the folder's name, with its parent's when two folders share a name."""
-    names = [s.label if isinstance(s, PilotSpec) else s.name for s in specs]
-    labels = list(names)
-    for i, s in enumerate(specs):
-        if labels.count(labels[i]) > 1 and isinstance(s, PilotSpec) and s.path is not None:
-            parts = Path(os.path.abspath(s.path)).parts
-            names[i] = "/".join(parts[-(labels[i].count("/") + 2) :])  # one folder more than the label shows
-    return names
-
-
-def _drive_one(
-    spec: PilotSpec,
-    name: str,
-    track: int,
-    laps: int,
-    max_seconds: float | None,
-    sim_config: SimConfig | None,
-    rule: InterventionRule,
-    progress: bool,
-) -> DriveResult:
-    pilot = spec.build()
-    pilot.name = name
-    return drive(Simulator(track, sim_config), pilot, laps=laps, max_seconds=max_seconds, intervention=rule, progress=progress)
-
-
-def _drive_in_worker(*args: object) -> DriveResult:
-    import cv2
-
-    cv2.setNumThreads(1)  # one process per core
-    return _drive_one(*args)  # type: ignore[arg-type]
+__all__ = ["Evaluation", "evaluate", "plot_summary", "plot_trajectory", "table", "unique_names", "write_json"]
 
 
 def evaluate(
@@ -94,70 +37,36 @@ def evaluate(
     jobs: int = 1,
     progress: bool = True,
     rule: InterventionRule | None = None,
+    backend: Backend | None = None,
 ) -> list[Evaluation]:
     """Every pilot on every track (the world and scenario of ``sim_config``), under the same ``rule``.
 
-    ``specs``: pilot recipes (:func:`~drivelab.driving.pilots.pilot_spec`), or pilot objects (with ``jobs=1``).
-    In one process the drives go track by track, so each track's world is built once for all the
-    pilots; with ``jobs`` > 1 they run in that many processes.
+    ``specs``: pilot recipes (:func:`~drivelab.driving.pilots.pilot_spec`), or pilot objects (in this process only).
+    The drives run on ``backend`` (:mod:`drivelab.driving.backends`; default: ``jobs`` local processes, or this
+    process for ``jobs=1``, where each track's world is built once for all the pilots). A bad pilot folder fails
+    here, before any drive.
     """
     rule = rule or InterventionRule()
-    objects = [s for s in specs if not isinstance(s, PilotSpec)]
-    if objects and jobs > 1:
-        raise ValueError("pilot objects are evaluated in one process (jobs=1); give PilotSpec recipes to use several")
+    backend = backend or backend_for(jobs)
     names = unique_names(specs)
-    if jobs <= 1:
-        pilots = [s.build() if isinstance(s, PilotSpec) else s for s in specs]  # a bad folder fails before any drive
-        for pilot, name in zip(pilots, names, strict=True):
-            pilot.name = name
-        results: list[list[DriveResult]] = [[] for _ in pilots]
-        for t in tracks:
-            sim = Simulator(t, sim_config)
-            for pilot, out in zip(pilots, results, strict=True):
-                out.append(drive(sim, pilot, laps=laps, max_seconds=max_seconds, intervention=rule, progress=progress))
-        return [Evaluation(n, r, rule) for n, r in zip(names, results, strict=True)]
-    for s in specs:
-        s.build()  # type: ignore[union-attr]  # fails early, in this process, on a bad folder
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    from tqdm import tqdm
-
-    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
-    bar = tqdm(total=len(specs) * len(tracks), unit="drive", desc="evaluating", disable=not progress, leave=False)
-    try:
-        futures = [
-            [pool.submit(_drive_in_worker, s, n, t, laps, max_seconds, sim_config, rule, False) for t in tracks]
-            for s, n in zip(specs, names, strict=False)
-        ]
-        results = []
-        for row in futures:
-            out = []
-            for f in row:
-                out.append(f.result())
-                bar.update(1)
-            results.append(out)
-    except BaseException:
-        # Ctrl-C, SIGTERM (the CLI turns it into SystemExit) or a failed drive: stop the other drives now, or the
-        # workers would go on driving their queued tracks for minutes after this process has gone
-        terminate_workers(pool)
-        raise
-    finally:
-        bar.close()
-    pool.shutdown()
-    return [Evaluation(n, r, rule) for n, r in zip(names, results, strict=False)]
-
-
-def terminate_workers(pool: object) -> None:
-    """Cancel what a ``ProcessPoolExecutor`` has queued and terminate its worker processes."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())  # the executor offers no public handle on them
-    pool.shutdown(wait=False, cancel_futures=True)  # type: ignore[attr-defined]
-    for p in processes:
-        if p.is_alive():
-            p.terminate()
-    for p in processes:
-        p.join(timeout=5)
+    if isinstance(backend, InProcess):
+        recipes = [BuiltPilot(backend.runner.pilot(s)) if isinstance(s, PilotSpec) else BuiltPilot(s) for s in specs]
+    elif any(not isinstance(s, PilotSpec) for s in specs):
+        raise ValueError(f"pilot objects are evaluated in this process; give PilotSpec recipes to drive on {backend.name}")
+    else:
+        for s in specs:
+            s.build()  # type: ignore[union-attr]  # fails early, in this process, on a bad folder
+        recipes = list(specs)
+    episodes = [
+        Episode(r, t, n, sim_config, laps=laps, max_seconds=max_seconds, rule=rule)
+        for t in tracks
+        for r, n in zip(recipes, names, strict=True)
+        for t in tracks
+        for r, n in zip(recipes, names, strict=True)
+    ]
+    done = run_episodes(episodes, backend, progress=progress, desc="evaluating")
+    k = len(specs)
+    return [Evaluation(n, [done[j * k + i].drive for j in range(len(tracks))], rule) for i, n in enumerate(names)]
 
 
 def table(evals: list[Evaluation]) -> str:

@@ -16,9 +16,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drivelab.driving.evaluate import Evaluation
 from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import BasePart, DriveResult, Step, drive
+from drivelab.driving.results import Evaluation
 from drivelab.driving.warning import ObstacleEstimator, WarningConfig, WarningPart
 from drivelab.sim.avoidance import ObstacleAhead, body_gap_m, footprint_half, obstacles_ahead
 from drivelab.sim.scenario import SCENARIO_INFO, ScenarioConfig

@@ -10,17 +10,18 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from drivelab._io import atomic_write_text
-from drivelab.driving.evaluate import unique_names
+from drivelab.driving.backends import Backend, InProcess, run_episodes
+from drivelab.driving.episodes import Episode, EstimatorRecipe
 from drivelab.driving.pilots import PilotSpec
-from drivelab.driving.scenario_metrics import ScenarioEvaluation, run_scenario
-from drivelab.driving.warning import ObstacleEstimator, WarningConfig
+from drivelab.driving.results import unique_names
+from drivelab.driving.scenario_metrics import ScenarioEvaluation
+from drivelab.driving.warning import WarningConfig
 from drivelab.sim.scenario import check_scenario_seeds, scenario_info
-from drivelab.sim.simulator import SimConfig, Simulator
-from drivelab.types import MPH_TO_MPS
+from drivelab.sim.simulator import SimConfig
 
 
 def evaluate_scenarios(
@@ -29,46 +30,36 @@ def evaluate_scenarios(
     scenarios: Sequence[str],
     seeds: Sequence[int],
     sim_config: SimConfig | None = None,
-    estimator: Callable[[], ObstacleEstimator] | None = None,
+    estimator: EstimatorRecipe | None = None,
     warning: WarningConfig | None = None,
     progress: bool = True,
     max_seconds: float | None = None,
+    backend: Backend | None = None,
 ) -> list[ScenarioEvaluation]:
-    """Every pilot on every track × scenario × seed (one simulator per track); ``estimator`` makes the warning's estimator."""
-    from tqdm import tqdm
+    """Every pilot on every track × scenario × seed, on ``backend`` (default: this process, one simulator per track).
 
+    ``estimator``: the recipe of the warning's estimator (built afresh for every run; ground truth when None)."""
     for name in scenarios:
         scenario_info(name)  # an unknown name lists the valid ones
     seeds = check_scenario_seeds(seeds)
     names = unique_names(specs)
-    pilots = [s.build() for s in specs]
-    for p, n in zip(pilots, names, strict=True):
-        p.name = n
+    backend = backend or InProcess()
+    for s in specs:  # a bad folder fails here, before any drive (in this process, the pilot is kept for the drives)
+        backend.runner.pilot(s) if isinstance(backend, InProcess) else s.build()
+    episodes = [
+        Episode(spec, t, n, sim_config, scenario=name, scenario_seed=seed, estimator=estimator, warning=warning, max_seconds=max_seconds)
+        for t in tracks
+        for name in scenarios
+        for seed in seeds
+        for spec, n in zip(specs, names, strict=True)
+    ]
+    done = run_episodes(episodes, backend, progress=progress, desc="scenarios", unit="run")
     out = [ScenarioEvaluation(n, []) for n in names]
-    bar = tqdm(
-        total=len(tracks) * len(scenarios) * len(seeds) * len(specs), unit="run", desc="scenarios", disable=not progress, leave=False
-    )
-    try:
-        for t in tracks:
-            sim = Simulator(t, sim_config)
-            for name in scenarios:
-                for seed in seeds:
-                    for spec, p, ev in zip(specs, pilots, out, strict=True):
-                        run, res = run_scenario(
-                            sim,
-                            p,
-                            name,
-                            seed,
-                            spec.options.speed_mph * MPH_TO_MPS,
-                            estimator() if estimator else None,
-                            warning,
-                            max_seconds=max_seconds,
-                        )
-                        ev.runs.append(run)
-                        ev.drives.append(res)
-                        bar.update(1)
-    finally:
-        bar.close()
+    for k, r in enumerate(done):
+        ev = out[k % len(specs)]
+        assert r.scenario is not None
+        ev.runs.append(r.scenario)
+        ev.drives.append(r.drive)
     return out
 
 

@@ -1,0 +1,209 @@
+"""The episode engine: every drive in drivelab is an :class:`Episode`, and a run maps a list of them over a backend.
+
+An episode is a pilot, a track, a scenario with its seed, the world options and the parts —
+all recipes (small, picklable), so an episode runs the same wherever it lands: in this process,
+in a local process pool (``--jobs N``) or on a Ray cluster (:mod:`drivelab.driving.backends`).
+Where it runs, an :class:`EpisodeRunner` builds what the recipes describe, keeping the last
+simulator and every pilot it built (a model loads once per worker, a track's world is built
+once for the episodes that follow on it), and returns an :class:`EpisodeResult`.
+
+A drive depends only on its episode: the simulator is reset for every drive and the pilot too,
+so a seeded run gives the same results on every backend, in any order (tested).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from drivelab.driving.interventions import InterventionRule
+from drivelab.driving.loop import DriveResult, Part, drive
+from drivelab.driving.scenario_metrics import ScenarioRun, run_scenario
+from drivelab.driving.warning import ObstacleEstimator, WarningConfig
+from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.types import MPH_TO_MPS, Pilot
+
+
+class PilotRecipe(Protocol):
+    """What an episode's pilot is: anything picklable that builds one (:class:`~drivelab.driving.pilots.PilotSpec`)."""
+
+    def build(self) -> Pilot: ...
+
+
+class BuiltPilot:
+    """A pilot object as a recipe: episodes in this process may drive an object a caller built (a cockpit's, a test's)."""
+
+    def __init__(self, pilot: Pilot) -> None:
+        self.pilot = pilot
+        self.cache_key = ("object", id(pilot))
+        self.label = pilot.name
+
+    def build(self) -> Pilot:
+        return self.pilot
+
+
+class EstimatorRecipe(Protocol):
+    """A picklable recipe of the warning's obstacle estimator (the camera perception of ``drivelab.agv``)."""
+
+    def build(self) -> ObstacleEstimator: ...
+
+
+@dataclass(frozen=True)
+class EpisodeContext:
+    """Where an episode runs: a scratch folder of its own, and whether outputs must travel (a Ray worker's do)."""
+
+    index: int
+    workdir: Path
+    portable: bool
+
+
+class PartRecipe(Protocol):
+    """A drive-loop part as a recipe: built where the episode runs, its output collected after the drive.
+
+    ``collect`` returns what comes back to the caller (with ``context.portable``, bytes rather than paths: the caller's
+    files are not where the episode ran)."""
+
+    def build(self, context: EpisodeContext) -> Part: ...
+
+    def collect(self, part: Part, context: EpisodeContext) -> Any: ...
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One drive. Without ``scenario`` it drives ``laps`` laps (or ``max_seconds``) under ``rule``; with a named
+    ``scenario`` it drives that scenario's route with ``scenario_seed`` under the scenario rule, warned by the
+    ``estimator`` (ground truth when None), and is scored by the scenario metrics."""
+
+    pilot: PilotRecipe
+    track: int
+    name: str = ""  #: the pilot's name in tables (default: the recipe's label)
+    sim_config: SimConfig | None = None
+    laps: int | None = 1
+    max_seconds: float | None = None
+    rule: InterventionRule | None = None
+    scenario: str | None = None
+    scenario_seed: int = 0
+    speed_mph: float | None = None  #: the set speed a scenario's time limit is made for (default: the pilot's option)
+    estimator: EstimatorRecipe | None = None
+    warning: WarningConfig | None = None
+    parts: tuple[PartRecipe, ...] = ()
+
+    @property
+    def label(self) -> str:
+        return self.name or getattr(self.pilot, "label", type(self.pilot).__name__)
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode gave: the drive, the scenario figures (scenario episodes), each part's output, and where and
+    how long it ran (``worker``: host:pid, for the record only — no figure depends on it)."""
+
+    index: int
+    drive: DriveResult
+    scenario: ScenarioRun | None = None
+    outputs: tuple[Any, ...] = ()
+    wall_s: float = 0.0
+    worker: str = field(default="", compare=False)
+
+
+def set_speed_mps(episode: Episode) -> float:
+    mph = episode.speed_mph
+    if mph is None:
+        options = getattr(episode.pilot, "options", None)
+        mph = getattr(options, "speed_mph", 9.0)
+    return float(mph) * MPH_TO_MPS
+
+
+class EpisodeRunner:
+    """Runs episodes in one process, keeping the last simulator and every pilot it built for the next episodes."""
+
+    def __init__(self, scratch: str | os.PathLike[str] | None = None, portable: bool = False) -> None:
+        self.scratch = Path(scratch) if scratch is not None else None
+        self.portable = portable
+        self._sim: Simulator | None = None
+        self._sim_key: tuple[int, SimConfig | None] | None = None
+        self._pilots: dict[Any, Pilot] = {}
+        self._estimators: dict[Any, ObstacleEstimator] = {}
+
+    def simulator(self, track: int, sim_config: SimConfig | None) -> Simulator:
+        key = (track, sim_config)
+        if self._sim is None or self._sim_key != key:
+            self._sim, self._sim_key = Simulator(track, sim_config), key
+        return self._sim
+
+    def pilot(self, recipe: PilotRecipe) -> Pilot:
+        key = pilot_key(recipe)
+        if key not in self._pilots:
+            self._pilots[key] = recipe.build()
+        return self._pilots[key]
+
+    def estimator(self, recipe: EstimatorRecipe) -> ObstacleEstimator:
+        """The warning's estimator of ``recipe``, built once (the warning resets it at the start of every drive)."""
+        key = ("estimator", pilot_key(recipe))
+        if key not in self._estimators:
+            self._estimators[key] = recipe.build()
+        return self._estimators[key]
+
+    def run(self, episode: Episode, index: int = 0, progress: bool = False) -> EpisodeResult:
+        wall = time.perf_counter()
+        sim = self.simulator(episode.track, episode.sim_config)
+        pilot = self.pilot(episode.pilot)
+        pilot.name = episode.label
+        context = EpisodeContext(index, self._workdir(index), self.portable)
+        parts = [r.build(context) for r in episode.parts]
+        scenario_run = None
+        if episode.scenario is None:
+            result = drive(
+                sim, pilot, laps=episode.laps, max_seconds=episode.max_seconds, parts=parts, intervention=episode.rule, progress=progress
+            )
+        else:
+            estimator = self.estimator(episode.estimator) if episode.estimator is not None else None
+            scenario_run, result = run_scenario(
+                sim,
+                pilot,
+                episode.scenario,
+                episode.scenario_seed,
+                set_speed_mps(episode),
+                estimator,
+                episode.warning,
+                parts=parts,
+                progress=progress,
+                max_seconds=episode.max_seconds,
+            )
+        outputs = tuple(r.collect(p, context) for r, p in zip(episode.parts, parts, strict=True))
+        return EpisodeResult(index, result, scenario_run, outputs, time.perf_counter() - wall, f"{os.uname().nodename}:{os.getpid()}")
+
+    def _workdir(self, index: int) -> Path:
+        if self.scratch is None:
+            import tempfile
+
+            self.scratch = Path(tempfile.mkdtemp(prefix="drivelab-episodes-"))
+        return self.scratch / f"episode_{index:06d}"
+
+
+def pilot_key(recipe: PilotRecipe) -> Any:
+    """What identifies a built pilot: the recipe itself where it is hashable (a frozen dataclass), else its identity."""
+    key = getattr(recipe, "cache_key", None)
+    if key is not None:
+        return key
+    try:
+        hash(recipe)
+        return recipe
+    except TypeError:
+        return id(recipe)
+
+
+def track_major(episodes: Sequence[Episode]) -> list[int]:
+    """An order of the episodes that keeps each track's (and world's) episodes together, so a runner builds each
+    simulator once; stable, in order of first appearance."""
+    first: dict[tuple[int, SimConfig | None], int] = {}
+    for i, e in enumerate(episodes):
+        first.setdefault((e.track, e.sim_config), i)
+    return sorted(range(len(episodes)), key=lambda i: (first[(episodes[i].track, episodes[i].sim_config)], i))
+
+
+OnResult = Callable[[EpisodeResult], None]
