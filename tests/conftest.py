@@ -6,6 +6,8 @@ import pytest
 # tests run on 2 cores beside other work; keep OpenCV from oversubscribing them
 cv2.setNumThreads(1)
 os.environ.setdefault("TQDM_DISABLE", "1")
+# Ray clusters in the tests (a local instance, cluster_utils' nodes) talk over loopback only, never the machine's address
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 @pytest.fixture(scope="session")

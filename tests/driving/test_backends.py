@@ -119,7 +119,7 @@ def test_a_two_node_cluster_evaluates_and_survives_losing_a_node():
     try:
         cluster.wait_for_nodes()
         ray.init(address=cluster.address, log_to_driver=False, logging_level="warning")
-        assert len([n for n in ray.nodes() if n["Alive"]]) == 2
+        assert [n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]] == ["127.0.0.1"] * 2  # on loopback only
         results, first = [], threading.Event()
 
         def on_result(r):

@@ -313,7 +313,7 @@ class RayBackend:
         self.name = f"Ray at {address}" if address else "Ray (local)"
 
     def map(self, episodes: Sequence[Episode], on_result: Callable[[EpisodeResult], None]) -> None:
-        ray = import_ray()
+        ray = import_ray(local=not self.address)
         started = not ray.is_initialized()
         if started:
             init_ray(self.address, self.num_cpus)
@@ -337,7 +337,16 @@ class RayBackend:
                 ray.shutdown()
 
 
-def import_ray() -> Any:
+#: Ray's single-machine mode: its nodes talk over 127.0.0.1, not the machine's network address (read when ray is imported)
+RAY_LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def import_ray(local: bool = False) -> Any:
+    """Ray, or a clear error without the extra. ``local``: a first import for a local instance keeps it on loopback."""
+    import sys
+
+    if local and "ray" not in sys.modules:
+        os.environ.setdefault(RAY_LOOPBACK_ENV, "0")
     try:
         import ray
     except ImportError as e:
@@ -347,7 +356,7 @@ def import_ray() -> Any:
 
 def init_ray(address: str | None, num_cpus: int | None = None) -> None:
     """Join the cluster at ``address``, or start a local instance (quiet: no dashboard, workers' logs not echoed)."""
-    ray = import_ray()
+    ray = import_ray(local=not address)
     kwargs: dict[str, Any] = {"logging_level": "warning", "log_to_driver": False, "configure_logging": True}
     if address:
         ray.init(address=address, **kwargs)
