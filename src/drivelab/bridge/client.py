@@ -276,26 +276,25 @@ def connect_drive(
     """Drive each track with the remote pilot under the evaluator's intervention rule; returns the DriveResults.
 
     ``circle_radius_m``: drive a circular track of that radius instead (a short lap, e.g. for tests)."""
-    from drivelab.driving import InterventionRule, VideoPart, drive
-    from drivelab.sim.simulator import Simulator
+    from drivelab.driving import InterventionRule
+    from drivelab.driving.backends import InProcess, run_episodes
+    from drivelab.driving.episodes import BuiltPilot, Episode, EpisodeRunner
+    from drivelab.driving.parts import VideoRecipe
+    from drivelab.sim.track import Track
 
     results = []
-    rule = InterventionRule()
+    backend = InProcess(EpisodeRunner())  # the remote pilot is an object of this process: its episodes drive here
+    recipe = BuiltPilot(pilot)
     try:
         for i, track in enumerate(tracks):
+            geometry = None
             if circle_radius_m is not None:
-                from drivelab.sim.track import Track
-
-                cfg = sim_config
-                sim = Simulator(track, cfg, track=Track.circle(circle_radius_m, cfg.track if cfg is not None else None))
-            else:
-                sim = Simulator(track, sim_config)
-            parts = []
-            if video is not None:
-                path = video if len(tracks) == 1 else _numbered(video, track, i)
-                parts.append(VideoPart(path))
-            results.append(drive(sim, pilot, laps=laps, max_seconds=max_seconds, parts=parts, intervention=rule, progress=progress))
-            pilot.close()
+                geometry = Track.circle(circle_radius_m, sim_config.track if sim_config is not None else None)
+            parts = () if video is None else (VideoRecipe(video if len(tracks) == 1 else _numbered(video, track, i)),)
+            episode = Episode(recipe, track, pilot.name, sim_config, laps, max_seconds, InterventionRule(), parts=parts, geometry=geometry)
+            (done,) = run_episodes([episode], backend, progress=progress, desc=f"track {track}")
+            results.append(done.drive)
+            pilot.close()  # the remote end sees one connection per track, as from the Udacity simulator's menu
     finally:
         pilot.close()
     return results

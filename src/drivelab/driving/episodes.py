@@ -25,6 +25,7 @@ from drivelab.driving.loop import DriveResult, Part, drive
 from drivelab.driving.scenario_metrics import ScenarioRun, run_scenario
 from drivelab.driving.warning import ObstacleEstimator, WarningConfig
 from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.sim.track import Track
 from drivelab.types import MPH_TO_MPS, Pilot
 
 
@@ -91,6 +92,7 @@ class Episode:
     estimator: EstimatorRecipe | None = None
     warning: WarningConfig | None = None
     parts: tuple[PartRecipe, ...] = ()
+    geometry: Track | None = field(default=None, compare=False)  #: a road of its own instead of the seed's (a circle in tests)
 
     @property
     def label(self) -> str:
@@ -125,14 +127,14 @@ class EpisodeRunner:
         self.scratch = Path(scratch) if scratch is not None else None
         self.portable = portable
         self._sim: Simulator | None = None
-        self._sim_key: tuple[int, SimConfig | None] | None = None
+        self._sim_key: tuple[int, SimConfig | None, int] | None = None
         self._pilots: dict[Any, Pilot] = {}
         self._estimators: dict[Any, ObstacleEstimator] = {}
 
-    def simulator(self, track: int, sim_config: SimConfig | None) -> Simulator:
-        key = (track, sim_config)
+    def simulator(self, track: int, sim_config: SimConfig | None, geometry: Track | None = None) -> Simulator:
+        key = (track, sim_config, id(geometry))
         if self._sim is None or self._sim_key != key:
-            self._sim, self._sim_key = Simulator(track, sim_config), key
+            self._sim, self._sim_key = Simulator(track, sim_config, track=geometry), key
         return self._sim
 
     def pilot(self, recipe: PilotRecipe) -> Pilot:
@@ -150,7 +152,7 @@ class EpisodeRunner:
 
     def run(self, episode: Episode, index: int = 0, progress: bool = False) -> EpisodeResult:
         wall = time.perf_counter()
-        sim = self.simulator(episode.track, episode.sim_config)
+        sim = self.simulator(episode.track, episode.sim_config, episode.geometry)
         pilot = self.pilot(episode.pilot)
         pilot.name = episode.label
         context = EpisodeContext(index, self._workdir(index), self.portable)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -56,6 +57,21 @@ class AvoidingExpertLabelPart(BasePart):
     def on_step(self, step: Step) -> None:
         if self._avoiding is not None:
             _, step.label = self._avoiding.act(step.gt, step.observation.scenario)
+
+
+@dataclass(frozen=True)
+class VideoRecipe:
+    """A :class:`VideoPart` as an episode's part recipe (:mod:`drivelab.driving.episodes`); it gives back the video's path."""
+
+    path: str
+    cameras: tuple[str, ...] | None = None
+    fps: float = 30.0
+
+    def build(self, context: object) -> VideoPart:
+        return VideoPart(self.path, list(self.cameras) if self.cameras else None, self.fps)
+
+    def collect(self, part: object, context: object) -> str:
+        return self.path
 
 
 class VideoPart(BasePart):
