@@ -126,7 +126,14 @@ class Simulator:
         if self.world.brightness != 1.0:  # lit like the world around them (their shadows are not drawn)
             self.obstacles.color = np.clip(self.obstacles.color * self.world.brightness, 0, 255).astype(np.uint8)
         self._dynamic = self._collision_set(self.obstacles)
-        self._dynamic_mesh = SceneMesh(self.obstacles, self.world.sun_dir) if len(self.obstacles) else None
+        self._mesh: SceneMesh | None = None  # built when a camera first needs it: a moving obstacle moves every step
+
+    @property
+    def _dynamic_mesh(self) -> SceneMesh | None:
+        """The obstacles' mesh for the cameras (None: no obstacles), built once per placement, only if a camera renders."""
+        if self._mesh is None and len(self.obstacles):
+            self._mesh = SceneMesh(self.obstacles, self.world.sun_dir)
+        return self._mesh
 
     @staticmethod
     def _collision_set(o: WorldObjects) -> tuple[WorldObjects, np.ndarray, np.ndarray]:
