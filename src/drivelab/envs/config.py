@@ -70,6 +70,10 @@ class EnvConfig:
     scenarios: tuple[
         str, ...
     ] = ()  #: a named scenario drawn per episode with a training seed (0-9999): start at s = 0, end at its route's end
+    #: a named scenario that asks for a stop (``road_blocked``: its route ends before the obstacles, and the stop is the
+    #: test) has no route end: it ends, truncated ("stood_before_obstacle"), once the car has stood (below 0.2 m/s) this
+    #: long with an obstacle in its path within 25 m — as long as the evaluator needs to count a correct stop, and more
+    stop_wait_s: float = 3.0
     obstacles_ahead: int = 0  #: add ``obstacles``: the N nearest obstacles ahead from ground truth (:class:`ObstaclesObservation`)
     passing_zone_m: tuple[float, float] | None = (
         None  #: (ahead, behind) m: near an obstacle in the lane, no center term and no off-lane end
@@ -101,7 +105,7 @@ class EnvConfig:
             value, low = getattr(self, name), (0 if name in ("waypoints", "track_pool") else 1)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{o}.{name} must be an integer >= {low}, got {value!r}")
-        for name in ("max_lateral_offset_m", "time_limit_s", "stall_s"):
+        for name in ("max_lateral_offset_m", "time_limit_s", "stall_s", "stop_wait_s"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{o}.{name} must be a positive number or None, got {value!r}")

@@ -14,7 +14,7 @@ from drivelab.envs.pool import SimulatorPool
 from drivelab.envs.rewards import CRASH_REASONS, reward_terms
 from drivelab.errors import ConfigError, UnknownNameError
 from drivelab.sim.avoidance import footprint_half, nearest_in_path, obstacles_ahead
-from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, Scenario, ScenarioConfig
+from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, SCENARIO_INFO, Scenario, ScenarioConfig
 from drivelab.sim.simulator import GroundTruth, Simulator
 
 __all__ = ["DriveEnv", "STATE_HIGH"]
@@ -24,6 +24,7 @@ __all__ = ["DriveEnv", "STATE_HIGH"]
 #: defaults (:class:`drivelab.driving.InterventionRule`), so training and grading agree on what a stall is
 STALL_PROGRESS_M = 1.0
 STALL_BLOCKED_M = 25.0
+STOP_SPEED_MPS = 0.2  #: standing, for ``stop_wait_s`` (the scenario metrics' stop speed)
 #: the ``clearance`` reward term: the lateral clearance (m) an obstacle is owed, as the avoiding expert keeps it,
 #: watched from CLEARANCE_AHEAD_M before the obstacle until the car has passed it (its near edge CLEARANCE_ALONG_M behind)
 CLEARANCE_M = 0.5
@@ -108,6 +109,7 @@ class DriveEnv(gym.Env):
         self._dt_s = self.sim_config.dt_s
         self.sim: Simulator | None = None
         self._route_m: float | None = None
+        self._stop_scenario, self._stood_since_s = False, None
 
     # --- gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -134,7 +136,10 @@ class DriveEnv(gym.Env):
             raise ConfigError(f"reset option 'scenario' must be a Scenario or a ScenarioConfig, got {type(scenario).__name__}")
         s0 = float(self.np_random.uniform(0, self.sim.track.length_m)) if cfg.random_start and not cfg.scenarios else 0.0
         gt = self.sim.reset(s_m=s0, scenario=scenario)
-        self._route_m = self.sim.scenario.route_m if cfg.scenarios else None
+        stop = self.sim.scenario.name in SCENARIO_INFO and SCENARIO_INFO[self.sim.scenario.name].action == "stop"
+        self._route_m = self.sim.scenario.route_m if cfg.scenarios and not stop else None
+        self._stop_scenario = bool(cfg.scenarios) and stop
+        self._stood_since_s: float | None = None
         self._stall_anchor = (gt.time_s, gt.progress_m)
         self._half_lane_m = self.sim.track.config.lane_width_m / 2
         self._top_speed_mps = self.sim.vehicle.config.top_speed_mps
@@ -188,6 +193,8 @@ class DriveEnv(gym.Env):
             return True, False, "route_completed"
         if cfg.stall_s is not None and self._stalled(gt, cfg.stall_s):
             return True, False, "stalled"
+        if self._stop_scenario and self._stood_before_obstacle(gt, cfg.stop_wait_s):
+            return False, True, "stood_before_obstacle"
         if cfg.time_limit_s is not None and gt.time_s >= cfg.time_limit_s - 1e-9:
             return False, True, "time_limit"
         return False, False, None
@@ -226,6 +233,18 @@ class DriveEnv(gym.Env):
         if nearest_in_path(self.sim.track, self.sim.scenario, gt, self.sim.config.vehicle, max_distance_m=STALL_BLOCKED_M) is not None:
             return False  # waiting before an obstacle in the path is right
         return True
+
+    def _stood_before_obstacle(self, gt: GroundTruth, wait_s: float) -> bool:
+        """The car has stood ``wait_s`` with an obstacle in its path within ``STALL_BLOCKED_M``: the stop a scenario asks for."""
+        if gt.speed_mps >= STOP_SPEED_MPS:
+            self._stood_since_s = None
+            return False
+        if self._stood_since_s is None:
+            assert self.sim is not None
+            if nearest_in_path(self.sim.track, self.sim.scenario, gt, self.sim.config.vehicle, max_distance_m=STALL_BLOCKED_M) is None:
+                return False
+            self._stood_since_s = gt.time_s
+        return gt.time_s - self._stood_since_s >= wait_s - 1e-9
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.sim is None:
