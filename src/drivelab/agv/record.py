@@ -19,14 +19,16 @@ import os
 import time
 from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
-from drivelab.data.record import Recorder
-from drivelab.driving.loop import drive
-from drivelab.driving.parts import AvoidingExpertLabelPart, RecorderPart
-from drivelab.driving.pilots import AvoidingExpertPilot, PilotSpec
+from drivelab.driving.backends import Backend
+from drivelab.driving.episodes import Episode, PartRecipe, PilotRecipe
+from drivelab.driving.parts import AvoidingExpertLabelRecipe, RecordingRecipe
+from drivelab.driving.pilots import ExpertSpec, PilotSpec
+from drivelab.driving.record import record_episodes
 from drivelab.driving.scenario_metrics import route_time_limit_s
 from drivelab.errors import ConfigError, FileFormatError, MissingFileError
 from drivelab.sim.camera import select_cameras
@@ -151,6 +153,15 @@ def bend_drives(
     return out
 
 
+def scenario_time_limit_s(track: Track, scenario: Scenario, speed_mph: float, max_seconds: float) -> float:
+    """How long a recorded drive of ``scenario`` lasts: its route at the set speed and a few seconds of standing before a
+    blocked road (following a slower car, the route at its speed), at most ``max_seconds``."""
+    route = scenario.route_m or track.length_m
+    if scenario.moving:
+        return min(route_time_limit_s(route, speed_mph * MPH_TO_MPS, [o.speed_mps for o in scenario.obstacles]), max_seconds)
+    return min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds)
+
+
 def record_scenarios(
     out_dir: str | os.PathLike[str],
     tracks: Sequence[int],
@@ -165,10 +176,13 @@ def record_scenarios(
     max_seconds: float = 75.0,
     pilot: PilotSpec | None = None,
     max_standing_s: float = 2.0,
+    backend: Backend | None = None,
+    clock_start: datetime | None = None,
 ) -> dict:
     """Drive the avoiding expert (or ``pilot``, labelled by it) over tracks × scenarios × seeds and append every frame to
-    ``out_dir``. A driving ``pilot`` that stands still longer than ``max_standing_s`` is not recorded until it moves
-    (stuck before an obstacle, it would repeat one frame until the time limit). Returns a summary."""
+    ``out_dir``, on ``backend`` (default: in this process; the log is the same on every backend). A driving ``pilot``
+    that stands still longer than ``max_standing_s`` is not recorded until it moves (stuck before an obstacle, it would
+    repeat one frame until the time limit). ``clock_start``: the image names' clock (default: now). Returns a summary."""
     check_training_split(tracks, seeds)
     for name in scenarios:
         scenario_info(name)  # an unknown name lists the valid ones
@@ -176,28 +190,31 @@ def record_scenarios(
     select_cameras(cfg.cameras, list(cameras))
     if fps > 1 / cfg.dt_s + 1e-9:
         cfg = replace(cfg, dt_s=1.0 / fps)
-    driver = pilot.build() if pilot is not None and pilot.kind != "expert-avoid" else None
+    dagger = pilot is not None and pilot.kind != "expert-avoid"
     wall = time.perf_counter()
-    rec = Recorder(out_dir, cameras=cameras, fps=fps, relative_paths=True)
-    drives = 0
-    try:
-        for sim, name, seed, sc, route in scenario_drives(tracks, scenarios, seeds, cfg, "recording", progress):
-            # the route at the set speed (and a few seconds of standing before a blocked road), at most max_seconds
-            limit = min(route / (speed_mph * MPH_TO_MPS) + 5.0, max_seconds)
-            if sc.moving:  # following a slower car takes longer
-                limit = min(route_time_limit_s(route, speed_mph * MPH_TO_MPS, [o.speed_mps for o in sc.obstacles]), max_seconds)
-            settings = {"scenario": name, "scenario_seed": seed, "noise_std": noise_std, "speed_mph": speed_mph, "pilot": "expert-avoid"}
-            if driver is not None and pilot is not None:
-                settings.update(pilot=pilot.label, labels="expert-avoid", noise_std=0.0)
-                parts = [AvoidingExpertLabelPart(ExpertConfig(speed_mph=speed_mph)), RecorderPart(rec, settings, max_standing_s)]
-                drive(sim, driver, laps=None, max_seconds=limit, parts=parts, scenario=sc, progress=False)
-            else:
-                expert = AvoidingExpertPilot(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=sim.track_seed * 7919 + seed)
-                drive(sim, expert, laps=None, max_seconds=limit, parts=[RecorderPart(rec, settings)], scenario=sc, progress=False)
-            drives += 1
-    finally:
-        rec.close()
-    return {"rows": rec.rows, "drives": drives, "out": os.fspath(out_dir), "wall_s": time.perf_counter() - wall}
+    episodes = []
+    built: dict[int, Track] = {}
+    for t in tracks:
+        track = built.setdefault(t, Track.generate(t, cfg.track))
+        for name in scenarios:
+            for seed in seeds:
+                obstacles = ScenarioConfig(name, seed)
+                limit = scenario_time_limit_s(track, obstacles.build(track), speed_mph, max_seconds)
+                settings = {"scenario": name, "scenario_seed": seed, "noise_std": noise_std, "speed_mph": speed_mph}
+                settings["pilot"] = "expert-avoid"
+                if dagger and pilot is not None:
+                    settings.update(pilot=pilot.label, labels="expert-avoid", noise_std=0.0)
+                    driver: PilotRecipe = pilot
+                    parts: tuple[PartRecipe, ...] = (
+                        AvoidingExpertLabelRecipe(ExpertConfig(speed_mph=speed_mph)),
+                        RecordingRecipe(tuple(cameras), fps, tuple(settings.items()), max_standing_s),
+                    )
+                else:
+                    driver = ExpertSpec(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=t * 7919 + seed, avoiding=True)
+                    parts = (RecordingRecipe(tuple(cameras), fps, tuple(settings.items())),)
+                episodes.append(Episode(driver, t, sim_config=cfg, laps=None, max_seconds=limit, obstacles=obstacles, parts=parts))
+    _, rows = record_episodes(out_dir, episodes, backend, clock_start=clock_start, relative_paths=True, progress=progress)
+    return {"rows": rows, "drives": len(episodes), "out": os.fspath(out_dir), "wall_s": time.perf_counter() - wall}
 
 
 PASSING_SCENARIOS = ("lane_box", "lane_cones", "stopped_car", "lane_blocked")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from drivelab.cli.agv_build import BuildConfig
-from drivelab.cli.common import seed_range, track_range, training_fields
+from drivelab.cli.common import add_backend_args, backend_from_args, seed_range, track_range, training_fields
 
 BUILD_DEFAULTS = BuildConfig()
 
@@ -42,6 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "every frame with its own steering from there (DAgger: train-pilot on both recordings learns the way out of the "
         "pilot's own mistakes); --noise then does nothing",
     )
+    add_backend_args(r)
     r.set_defaults(handler=cmd_record)
 
     tp = agv.add_parser(
@@ -285,6 +286,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         sim_config=_sim_config(args.no_scenery),
         max_seconds=_positive(args.drive_seconds, "--drive-seconds"),
         pilot=pilot_spec(args.pilot, PilotOptions(speed_mph=args.speed)),
+        backend=backend_from_args(args),
     )
     print(f"recorded {res['drives']} drives, {res['rows']} rows into {args.out} in {res['wall_s']:.0f} s")
     return 0

@@ -7,7 +7,7 @@ import json
 import warnings
 from pathlib import Path
 
-from drivelab.cli.common import add_world_args, sim_config_from_args, track_range
+from drivelab.cli.common import add_backend_args, add_world_args, backend_from_args, sim_config_from_args, track_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--relative-paths", action="store_true", help="write IMG/... paths (the simulator writes absolute ones)")
     p.add_argument("--seed", type=int, default=0, help="seed of the steering noise")
     add_world_args(p)
+    add_backend_args(p, "tracks' drives")
     p.set_defaults(handler=cmd_record)
 
     p = sub.add_parser(
@@ -68,6 +69,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         sim_config=sim_config_from_args(args),
         seed=args.seed,
         relative_paths=args.relative_paths,
+        backend=backend_from_args(args),
     )
     sim_s = sum(d["elapsed_s"] for d in summary["drives"])
     print(

@@ -73,6 +73,34 @@ def open_for_append(path: Path, header: str | None) -> TextIO:
     return f
 
 
+def image_prefix(folder: Path, relative_paths: bool) -> str:
+    """What a log's image paths start with: ``IMG/`` (relative, as Udacity's sample data) or the folder's absolute
+    ``IMG`` path (as the simulator writes them)."""
+    return f"{IMG_DIR}/" if relative_paths else str((folder / IMG_DIR).resolve()) + os.sep
+
+
+def latest_stamp(folder: Path) -> datetime | None:
+    """The latest time in the names of ``folder/IMG``'s images (None: none yet); half-written images of a killed
+    recording (``.NAME.tmp``, which no row names) are deleted."""
+    img_dir = folder / IMG_DIR
+    for name in os.listdir(img_dir):
+        if name.startswith(".") and name.endswith(".tmp"):
+            os.unlink(img_dir / name)
+    stamps = [stamp_of(n) for n in os.listdir(img_dir)]
+    stamps = [s for s in stamps if s is not None]
+    return max(stamps) if stamps else None
+
+
+def start_clock(folder: Path, clock_start: datetime) -> datetime:
+    """The clock of a recording appended to ``folder``: ``clock_start``, or 2 s after the folder's latest image where
+    that is not earlier (names stay unique and in order). Creates ``folder/IMG``."""
+    (folder / IMG_DIR).mkdir(parents=True, exist_ok=True)
+    latest = latest_stamp(folder)
+    if latest is not None and clock_start <= latest:
+        return latest + timedelta(seconds=2)
+    return clock_start
+
+
 class Recorder:
     """Writes frames at ``fps`` to a Udacity-style folder (appending); fed by the drive loop's recorder part."""
 
@@ -95,16 +123,12 @@ class Recorder:
         (self.out / IMG_DIR).mkdir(parents=True, exist_ok=True)
         self.cameras, self.fps, self.quality = tuple(cameras), fps, int(jpeg_quality)
         # the simulator writes absolute paths; relative ones (IMG/...) are like Udacity's sample data
-        self._img_prefix = f"{IMG_DIR}/" if relative_paths else str((self.out / IMG_DIR).resolve()) + os.sep
+        self._img_prefix = image_prefix(self.out, relative_paths)
         self._log = open_for_append(self.out / LOG_NAME, "center,left,right,steering,throttle,brake,speed" if header else None)
         self._gt = open_for_append(self.out / GROUND_TRUTH_NAME, ",".join(GROUND_TRUTH_COLUMNS))
         # file names carry a clock that advances with simulated time, so they are unique per frame
         # even though the simulator runs far faster than real time; appended recordings start later
-        latest = self._latest_stamp()
-        start = clock_start or datetime.now().replace(microsecond=0)
-        if latest is not None and start <= latest:
-            start = latest + timedelta(seconds=2)
-        self._clock = start
+        self._clock = start_clock(self.out, clock_start or datetime.now().replace(microsecond=0))
         self._last_when: datetime | None = None
         self._next_t = 0.0
         self.rows = 0
@@ -113,14 +137,6 @@ class Recorder:
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._writer, name="drivelab-recorder", daemon=True)
         self._thread.start()
-
-    def _latest_stamp(self) -> datetime | None:
-        for name in os.listdir(self.out / IMG_DIR):  # half-written images of a killed recording: no row names them
-            if name.startswith(".") and name.endswith(".tmp"):
-                os.unlink(self.out / IMG_DIR / name)
-        stamps = [stamp_of(n) for n in os.listdir(self.out / IMG_DIR)]
-        stamps = [s for s in stamps if s is not None]
-        return max(stamps) if stamps else None
 
     def start_track(self, sim: Simulator, settings: dict) -> None:
         """Called once per recorded drive: writes ``drivelab.json`` (atomically) with the rig and the track."""

@@ -12,7 +12,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 
 from drivelab.errors import FileFormatError
@@ -61,6 +61,15 @@ def stamp_of(name: str) -> datetime | None:
         return datetime(y, mo, d, h, mi, s, ms * 1000)
     except ValueError:
         return None
+
+
+def shift_stamp(name: str, by: timedelta) -> str:
+    """An image file name with its time moved by ``by`` (``center_2000_01_01_00_00_01_500.jpg`` -> ``center_..._02_500.jpg``)."""
+    m = _STAMP.search(name)
+    when = stamp_of(name)
+    if m is None or when is None or m.start() < 1 or name[m.start() - 1] != "_":
+        raise ValueError(f"not an image name with a time (camera_yyyy_MM_dd_HH_mm_ss_fff.jpg): {name!r}")
+    return image_name(name[: m.start() - 1], when + by)
 
 
 def fmt(value: float) -> str:

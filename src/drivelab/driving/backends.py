@@ -43,20 +43,29 @@ class Backend(Protocol):
 
 
 def run_episodes(
-    episodes: Sequence[Episode], backend: Backend | None = None, progress: bool = True, desc: str = "driving", unit: str = "drive"
+    episodes: Sequence[Episode],
+    backend: Backend | None = None,
+    progress: bool = True,
+    desc: str = "driving",
+    unit: str = "drive",
+    on_result: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
-    """Every episode on ``backend`` (default: in this process); the results in the order of ``episodes``."""
+    """Every episode on ``backend`` (default: in this process); the results in the order of ``episodes``.
+
+    ``on_result`` sees each result as it comes, in the order they finish (a recording appends the finished ones)."""
     from tqdm import tqdm
 
     backend = backend or InProcess()
     results: list[EpisodeResult | None] = [None] * len(episodes)
     with tqdm(total=len(episodes), unit=unit, desc=desc, disable=not progress, leave=False) as bar:
 
-        def on_result(r: EpisodeResult) -> None:
+        def collect(r: EpisodeResult) -> None:
             results[r.index] = r
+            if on_result is not None:
+                on_result(r)
             bar.update(1)
 
-        backend.map(episodes, on_result)
+        backend.map(episodes, collect)
     missing = [i for i, r in enumerate(results) if r is None]
     if missing:  # a backend that drops episodes is a bug, never a shorter table
         raise RuntimeError(f"{backend.name}: episodes {missing[:5]} returned no result")
@@ -76,15 +85,17 @@ def backend_for(jobs: int = 1, ray: str | bool | None = None) -> Backend:
 
 
 class InProcess:
-    """Every episode here, one after the other, track by track (each simulator built once)."""
+    """Every episode here, one after the other, track by track (each simulator built once); with ``in_order``, in the
+    order given (a recording's rows follow it)."""
 
     name = "in-process"
 
-    def __init__(self, runner: EpisodeRunner | None = None) -> None:
+    def __init__(self, runner: EpisodeRunner | None = None, in_order: bool = False) -> None:
         self.runner = runner or EpisodeRunner()
+        self.in_order = in_order
 
     def map(self, episodes: Sequence[Episode], on_result: Callable[[EpisodeResult], None]) -> None:
-        for i in track_major(episodes):
+        for i in range(len(episodes)) if self.in_order else track_major(episodes):
             on_result(self.runner.run(episodes[i], i))
 
 

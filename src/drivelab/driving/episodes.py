@@ -24,12 +24,16 @@ from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import DriveResult, Part, drive
 from drivelab.driving.scenario_metrics import ScenarioRun, run_scenario
 from drivelab.driving.warning import ObstacleEstimator, WarningConfig
+from drivelab.sim.scenario import ScenarioConfig
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.types import MPH_TO_MPS, Pilot
 
 
 class PilotRecipe(Protocol):
-    """What an episode's pilot is: anything picklable that builds one (:class:`~drivelab.driving.pilots.PilotSpec`)."""
+    """What an episode's pilot is: anything picklable that builds one (:class:`~drivelab.driving.pilots.PilotSpec`).
+
+    A runner keeps the pilots it built for the next episodes, but those of a recipe whose ``kept`` is False (cheap to
+    build, one per episode: :class:`~drivelab.driving.pilots.ExpertSpec`)."""
 
     def build(self) -> Pilot: ...
 
@@ -91,6 +95,11 @@ class Episode:
     estimator: EstimatorRecipe | None = None
     warning: WarningConfig | None = None
     parts: tuple[PartRecipe, ...] = ()
+    obstacles: ScenarioConfig | None = None  #: a drive without ``scenario``: these obstacles (replacing the world's), unscored
+
+    def __post_init__(self) -> None:
+        if self.scenario is not None and self.obstacles is not None:
+            raise ValueError("an episode drives a scored scenario or plain obstacles, not both")
 
     @property
     def label(self) -> str:
@@ -136,6 +145,8 @@ class EpisodeRunner:
         return self._sim
 
     def pilot(self, recipe: PilotRecipe) -> Pilot:
+        if not getattr(recipe, "kept", True):  # cheap to build and one per episode (a seeded expert): not kept
+            return recipe.build()
         key = pilot_key(recipe)
         if key not in self._pilots:
             self._pilots[key] = recipe.build()
@@ -158,7 +169,14 @@ class EpisodeRunner:
         scenario_run = None
         if episode.scenario is None:
             result = drive(
-                sim, pilot, laps=episode.laps, max_seconds=episode.max_seconds, parts=parts, intervention=episode.rule, progress=progress
+                sim,
+                pilot,
+                laps=episode.laps,
+                max_seconds=episode.max_seconds,
+                parts=parts,
+                intervention=episode.rule,
+                progress=progress,
+                scenario=episode.obstacles,
             )
         else:
             estimator = self.estimator(episode.estimator) if episode.estimator is not None else None

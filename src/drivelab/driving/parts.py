@@ -1,9 +1,15 @@
-"""Parts of the drive loop: the dashboard video, the Udacity-format recorder and the expert labellers."""
+"""Parts of the drive loop: the dashboard video, the Udacity-format recorder and the expert labellers; and the recipes
+of the recorder and the avoiding labeller that episodes carry (:mod:`drivelab.driving.episodes`)."""
 
 from __future__ import annotations
 
 import math
 import os
+import shutil
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -16,6 +22,9 @@ from drivelab.sim.expert import ExpertConfig, ExpertDriver
 from drivelab.sim.render import track_minimap
 from drivelab.sim.simulator import Simulator
 from drivelab.types import MPH_TO_MPS
+
+if TYPE_CHECKING:
+    from drivelab.driving.episodes import EpisodeContext
 
 
 class ExpertLabelPart(BasePart):
@@ -143,8 +152,12 @@ class RecorderPart(BasePart):
     recorded until it moves again: a pilot stuck before an obstacle would fill the log with one frame.
     """
 
-    def __init__(self, recorder: Recorder, settings: dict | None = None, max_standing_s: float | None = None) -> None:
+    def __init__(
+        self, recorder: Recorder, settings: dict | None = None, max_standing_s: float | None = None, owns_recorder: bool = False
+    ) -> None:
+        """``owns_recorder``: the part closes the recorder when the drive ends, however it ends (a recorder of its own)."""
         self.recorder, self.settings, self.max_standing_s = recorder, settings or {}, max_standing_s
+        self.owns_recorder = owns_recorder
         self.standing_s = 0.0
 
     def start(self, sim: Simulator) -> None:
@@ -162,3 +175,85 @@ class RecorderPart(BasePart):
         self.standing_s = self.standing_s + step.sim.config.dt_s if step.gt.speed_mps < 0.1 else 0.0
         if self.recorder.due(step.gt.time_s) and not paused:
             self.recorder.write(step.sim, step.gt, dict(step.observation.frames), step.label or step.controls, step.controls)
+
+    def close(self) -> None:
+        if self.owns_recorder:
+            self.recorder.close()  # the frames still queued are written (a Ctrl-C keeps them)
+
+
+# --- parts as recipes (picklable: built where an episode runs, see drivelab.driving.episodes) ---------------------
+
+
+@dataclass(frozen=True)
+class AvoidingExpertLabelRecipe:
+    """An :class:`AvoidingExpertLabelPart` as an episode's part recipe (DAgger's labels); it gives nothing back."""
+
+    config: ExpertConfig = field(default_factory=ExpertConfig)
+
+    def build(self, context: EpisodeContext) -> AvoidingExpertLabelPart:
+        return AvoidingExpertLabelPart(self.config)
+
+    def collect(self, part: AvoidingExpertLabelPart, context: EpisodeContext) -> None:
+        return None
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """What an episode's :class:`RecordingRecipe` gives back: its rows, and the recording to append to the destination —
+    a folder here (``folder``) or, from a worker elsewhere, that folder packed (``packed``, of
+    :func:`~drivelab.driving.backends.pack_folder`); neither where the episode recorded straight into the destination."""
+
+    rows: int
+    folder: str | None = None
+    packed: bytes | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class RecordingRecipe:
+    """A :class:`RecorderPart` with a :class:`~drivelab.data.record.Recorder` of its own, as an episode's part recipe.
+
+    By default it records into a folder of the episode's (the episode's workdir, or ``scratch/<its name>`` where
+    ``scratch`` is given and the episode runs on this machine: beside the destination, so that appending it renames
+    the images), on :data:`~drivelab.data.merge.EPISODE_CLOCK` with relative paths, and gives that folder back for
+    :func:`~drivelab.data.merge.append_recording`. With ``out``, it records straight into ``out`` with the caller's
+    ``clock_start``, ``header`` and ``relative_paths`` (episodes driven in the caller's process, one after the other:
+    a Ctrl-C keeps the drive's rows so far).
+    """
+
+    cameras: tuple[str, ...] = ("center", "left", "right")
+    fps: float = 30.0
+    settings: tuple[tuple[str, Any], ...] = ()  #: the drive's entry in drivelab.json (``recordings``), in order
+    max_standing_s: float | None = None  #: of :class:`RecorderPart`
+    scratch: str | None = None
+    out: str | None = None
+    clock_start: datetime | None = None
+    header: bool = False
+    relative_paths: bool = False
+
+    def build(self, context: EpisodeContext) -> RecorderPart:
+        if self.out is not None:
+            if context.portable:
+                raise ValueError("a recording straight into its folder runs in the caller's process; leave out= for workers")
+            rec = Recorder(
+                self.out, self.cameras, self.fps, header=self.header, clock_start=self.clock_start, relative_paths=self.relative_paths
+            )
+        else:
+            from drivelab.data.merge import EPISODE_CLOCK
+
+            folder = Path(self.scratch) / context.workdir.name if self.scratch is not None and not context.portable else context.workdir
+            shutil.rmtree(folder, ignore_errors=True)  # what a killed run left there
+            rec = Recorder(folder, self.cameras, self.fps, clock_start=EPISODE_CLOCK, relative_paths=True)
+        return RecorderPart(rec, dict(self.settings), self.max_standing_s, owns_recorder=True)
+
+    def collect(self, part: RecorderPart, context: EpisodeContext) -> Recorded:
+        rec = part.recorder
+        rec.close()
+        if self.out is not None:
+            return Recorded(rec.rows)
+        if context.portable:
+            from drivelab.driving.backends import pack_folder
+
+            packed = pack_folder(rec.out)
+            shutil.rmtree(rec.out, ignore_errors=True)
+            return Recorded(rec.rows, packed=packed)
+        return Recorded(rec.rows, folder=str(rec.out))

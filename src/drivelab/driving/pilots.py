@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
+from typing import ClassVar
 
 from drivelab import _validate as v
 from drivelab.errors import FileFormatError, MissingFileError, UnknownNameError
@@ -72,6 +73,24 @@ class AvoidingExpertPilot(ExpertPilot):
             )
         executed, self.last_label = self.driver.act(gt, observation.scenario)
         return executed
+
+
+@dataclass(frozen=True)
+class ExpertSpec:
+    """The expert (or, ``avoiding``, the avoiding expert) with its own settings and noise seed, as an episode's pilot
+    recipe: the seeded noisy experts of recordings."""
+
+    config: ExpertConfig = field(default_factory=ExpertConfig)
+    seed: int = 0
+    avoiding: bool = False
+    kept: ClassVar[bool] = False  #: built for every episode, not kept by the runner (a recording has one seed a drive)
+
+    def build(self) -> ExpertPilot:
+        return (AvoidingExpertPilot if self.avoiding else ExpertPilot)(self.config, seed=self.seed)
+
+    @property
+    def label(self) -> str:
+        return "expert-avoid" if self.avoiding else "expert"
 
 
 BUILTIN_PILOTS: dict[str, type[ExpertPilot]] = {"expert": ExpertPilot, "expert-avoid": AvoidingExpertPilot}  #: pilots named, not folders
