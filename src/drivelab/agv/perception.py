@@ -30,8 +30,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from drivelab.driving.episodes import EpisodeContext
 from drivelab.driving.loop import BasePart, Step, drive
-from drivelab.driving.pilots import AvoidingExpertPilot, ExpertPilot
+from drivelab.driving.pilots import AvoidingExpertPilot, ExpertSpec
 from drivelab.driving.warning import ObstacleEstimate
 from drivelab.errors import FileFormatError, MissingFileError
 from drivelab.sim.avoidance import ObstacleAhead, nearest_in_lane, nearest_in_path
@@ -181,15 +182,43 @@ def collect_drives(
     ``avoid=False`` drives the plain expert instead (straight at the obstacles, as the warning sees them);
     ``max_seconds`` caps each drive (simulated s; None: the route at 4 m/s and 5 s more).
     """
-    from drivelab.agv.record import listed_drives
+    from drivelab.driving.backends import InProcess, run_episodes
+    from drivelab.driving.episodes import Episode
+    from drivelab.sim.scenario import ScenarioConfig
+    from drivelab.sim.track import Track
 
-    part = _Collect(every, Frames() if into is None else into)
-    for sim, _name, seed, sc, route in listed_drives(drives, sim_config, "collecting", progress):
-        cls = AvoidingExpertPilot if avoid else ExpertPilot
-        pilot = cls(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed)
+    cfg = sim_config or SimConfig()
+    tracks: dict[int, Track] = {}
+    episodes = []
+    for t, name, seed in drives:
+        if t not in tracks:
+            tracks[t] = Track.generate(t, cfg.track)
+        track = tracks[t]
+        obstacles = ScenarioConfig(name, seed)
+        route = obstacles.build(track).route_m or track.length_m
         cap = route / 4.0 + 5.0 if max_seconds is None else min(route / 4.0 + 5.0, max_seconds)
-        drive(sim, pilot, laps=None, max_seconds=cap, parts=[part], scenario=sc, progress=False)
-    return part.frames
+        pilot = ExpertSpec(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed, avoiding=avoid)
+        episodes.append(
+            Episode(pilot, t, sim_config=sim_config, laps=None, max_seconds=cap, obstacles=obstacles, parts=(FramesRecipe(every),))
+        )
+    frames = Frames() if into is None else into
+    for r in run_episodes(episodes, InProcess(in_order=True), progress=progress, desc="collecting"):
+        frames.extend(*r.outputs[0])
+    return frames
+
+
+@dataclass(frozen=True)
+class FramesRecipe:
+    """The part that gathers an episode's labelled frames (every ``every``-th step), as an episode's part recipe: it
+    gives back (N, 3, 80, 160) uint8 frames and (N, 6) float32 labels."""
+
+    every: int = 6
+
+    def build(self, context: EpisodeContext) -> _Collect:
+        return _Collect(self.every, Frames())
+
+    def collect(self, part: _Collect, context: EpisodeContext) -> tuple[np.ndarray, np.ndarray]:
+        return Frames.join(part.frames)
 
 
 def from_recordings(

@@ -195,7 +195,9 @@ def record_scenarios(
     episodes = []
     built: dict[int, Track] = {}
     for t in tracks:
-        track = built.setdefault(t, Track.generate(t, cfg.track))
+        if t not in built:
+            built[t] = Track.generate(t, cfg.track)
+        track = built[t]
         for name in scenarios:
             for seed in seeds:
                 obstacles = ScenarioConfig(name, seed)
