@@ -128,3 +128,28 @@ def test_the_clearance_term_pays_for_passing_closer_than_half_a_metre_and_only_t
 
     closer, close = clearance_paid(-0.1), clearance_paid(0.1)  # the P controller settles ~0.2 m wider than asked
     assert closer < close < 0.0  # inside the 0.5 m clearance it costs, the more the closer
+
+
+def test_a_scenario_that_asks_for_a_stop_ends_once_the_car_has_stood_before_the_obstacle():
+    """road_blocked's route ends before the obstacles: the env does not end it there (the stop is the test), and ends
+    it, truncated, once the car has stood ``stop_wait_s`` before them; a car that drives on into them collides."""
+    from drivelab.sim.expert import ExpertConfig, ExpertDriver
+
+    results = {}
+    for stops in (True, False):
+        env = _env(scenarios=("road_blocked",), action="continuous", time_limit_s=90.0)
+        env.reset(seed=0)
+        sim = env.sim
+        expert = ExpertDriver(sim.track, ExpertConfig(speed_mph=9.0), 0, vehicle=sim.config.vehicle, dt_s=sim.config.dt_s)
+        first_m = min(o.s_m for o in sim.scenario.obstacles)
+        term = trunc = False
+        while not (term or trunc):
+            c, _ = expert.act(sim.ground_truth)
+            near = first_m - sim.ground_truth.s_m < 12.0
+            action = np.array([0.0, c.steering, 1.0] if stops and near else [c.throttle, c.steering, c.brake], np.float32)
+            _, _, term, trunc, info = env.step(action)
+        results[stops] = (info["end_reason"], term, trunc, info["progress_m"], sim.scenario.route_m)
+    reason, term, trunc, progress, route = results[True]
+    assert (reason, term, trunc) == ("stood_before_obstacle", False, True)
+    assert progress > route - 10.0  # it drove (nearly) the whole route first, and was not ended at its end
+    assert results[False][0] == "collision"
