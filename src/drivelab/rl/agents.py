@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -215,3 +218,70 @@ def check_positive_int(what: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f"{what} must be an integer >= 1, got {value!r}")
     return value
+
+
+#: hyper-parameters that are a probability: ε at the start or the end of its decay
+_PROBABILITIES = frozenset({"eps_start", "eps_final", "exploration_initial_eps", "exploration_final_eps"})
+#: hyper-parameters in (0, 1]: discounts, Polyak's factor, the share of the run over which ε decays
+_UNIT_FRACTIONS = frozenset({"gamma", "tau", "eps_fraction", "exploration_fraction"})
+#: integer hyper-parameters that may be 0 (all others are >= 1)
+_COUNTS_FROM_ZERO = frozenset({"learning_starts"})
+
+
+def tunable_fields(hyper: Any) -> tuple[str, ...]:
+    """The hyper-parameters a run may override (``--hyper``, a sweep's ``--grid``): the scalar fields of its dataclass
+    (not the network's layers or the state grid's bin edges, which change the model's shape)."""
+    return tuple(f.name for f in dataclasses.fields(hyper) if isinstance(getattr(hyper, f.name), (bool, int, float)))
+
+
+def hyper_value(spec: AgentSpec, key: str, value: object, what: str = "--hyper") -> bool | int | float:
+    """``value`` (a number, or its text as the command line gives it) for the hyper-parameter ``key`` of the agent,
+    converted to the field's type and checked; ``what`` names the option in the errors."""
+    h = spec.hyper
+    valid = tunable_fields(h)
+    if key not in valid:
+        raise ConfigError(f"{what} {key!r}: not a hyper-parameter of {spec.name} ({type(h).__name__}); valid: {', '.join(valid)}")
+    default = getattr(h, key)
+    bad = ConfigError(f"{what} {key}={value!r} for {spec.name}: expected {_expected(key, default)}")
+    if isinstance(default, bool):
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+        if isinstance(value, bool):
+            return value
+        raise bad
+    if isinstance(value, bool):
+        raise bad
+    try:
+        number = float(value) if isinstance(value, (str, int, float)) else math.nan
+    except ValueError:
+        raise bad from None
+    if not math.isfinite(number):
+        raise bad
+    if isinstance(default, int):
+        if number != int(number) or number < (0 if key in _COUNTS_FROM_ZERO else 1):
+            raise bad
+        return int(number)
+    ok = 0 <= number <= 1 if key in _PROBABILITIES else 0 < number <= 1 if key in _UNIT_FRACTIONS else number > 0
+    if not ok:
+        raise bad
+    return number
+
+
+def _expected(key: str, default: object) -> str:
+    if isinstance(default, bool):
+        return "true or false"
+    if isinstance(default, int):
+        return f"an integer >= {0 if key in _COUNTS_FROM_ZERO else 1}"
+    if key in _PROBABILITIES:
+        return "a number in [0, 1]"
+    return "a number in (0, 1]" if key in _UNIT_FRACTIONS else "a number > 0"
+
+
+def hyper_with(spec: AgentSpec, overrides: Sequence[tuple[str, object]], what: str = "--hyper") -> Any:
+    """The agent's hyper-parameter dataclass with ``overrides`` ((field, value) pairs, each checked by
+    :func:`hyper_value`) applied; a field given twice is refused."""
+    keys = [k for k, _ in overrides]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise ConfigError(f"{what}: {', '.join(twice)} given more than once")
+    return replace(spec.hyper, **{k: hyper_value(spec, k, v, what) for k, v in overrides})

@@ -34,6 +34,10 @@ class TrainOptions:
     pretrained: str | None = None  #: dqn-pre-cnn: the cloned model folder
     freeze: bool = True  #: dqn-pre-cnn: keep the trunk fixed
     buffer_size: int | None = None  #: replay capacity (None: the agent's default)
+    #: (field, value) pairs overriding the agent's hyper-parameters (``--hyper learning_rate=3e-4``): scalar fields of its
+    #: DQNConfig / SACConfig / QLearningConfig (:func:`drivelab.rl.agents.tunable_fields`), values as numbers or text, checked
+    #: by :func:`drivelab.rl.agents.hyper_with`; run.json keeps the result under ``hyper``
+    hyper_overrides: tuple[tuple[str, Any], ...] = ()
     checkpoint_every: int = 10_000  #: env steps between checkpoints
     save_replay: bool = True
     progress: bool = True

@@ -18,7 +18,7 @@ from drivelab.rl.agents import AgentSpec
 from drivelab.rl.learning_curve import CurveWriter, episode_row, plot_curve
 from drivelab.rl.options import TrainOptions
 from drivelab.rl.runfolder import LAST_DIR, RUN_FORMAT, RUN_VERSION, describe_space, json_norm, read_run, write_json
-from drivelab.rl.validate import Validator
+from drivelab.rl.validate import OnValidation, Validator
 
 #: writes a policy into a folder: a checkpoint (``RUN/checkpoint``) or a candidate for validation
 SaveFn = Callable[[Path], None]
@@ -75,14 +75,24 @@ class TrainingSession:
     """One call's bookkeeping, from the run's ``state`` at env step ``step`` of ``steps``, for ``n_envs`` envs.
 
     The training clock excludes validations; ``--max-minutes`` counts this call's training time only.
+    ``on_validation``: called after each validation (:func:`drivelab.rl.train.train`).
     """
 
     def __init__(
-        self, out: Path, opts: TrainOptions, state: dict[str, Any], step: int, steps: int, n_envs: int, name: str, title: str
+        self,
+        out: Path,
+        opts: TrainOptions,
+        state: dict[str, Any],
+        step: int,
+        steps: int,
+        n_envs: int,
+        name: str,
+        title: str,
+        on_validation: OnValidation | None = None,
     ) -> None:
         self.out, self.opts, self.title = out, opts, title
         self.curve = CurveWriter(out, opts.resume)
-        self.validator = Validator(out, opts, self.curve, state, step)
+        self.validator = Validator(out, opts, self.curve, state, step, on_validation)
         self.episodes = int(state.get("episodes", 0))
         self.learner_s = float(state.get("learner_s", 0.0))
         self.wall0, self.started = float(state.get("wall_s", 0.0)), time.perf_counter()

@@ -10,16 +10,18 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.rl.agents import AgentSpec, QLearningConfig
+from drivelab.rl.agents import AgentSpec, QLearningConfig, hyper_with
 from drivelab.rl.envs import make_lane_follow
 from drivelab.rl.options import TrainOptions
 from drivelab.rl.qlearning import QTable, StateGrid, bellman_update, epsilon
 from drivelab.rl.runfolder import load_qtable, read_state, save_qtable, write_json
-from drivelab.rl.session import TrainingSession, open_run, run_card
+from drivelab.rl.session import OnValidation, TrainingSession, open_run, run_card
 
 
-def train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dict[str, Any]:
-    cfg: QLearningConfig = spec.hyper
+def train_qlearning(
+    spec: AgentSpec, opts: TrainOptions, steps: int, out: Path, on_validation: OnValidation | None = None
+) -> dict[str, Any]:
+    cfg: QLearningConfig = hyper_with(spec, opts.hyper_overrides)
     env = make_lane_follow(spec, **dict(opts.env_overrides))
     grid = StateGrid.of(cfg)
     table = QTable(grid.n_states, int(env.action_space.n))
@@ -33,7 +35,9 @@ def train_qlearning(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) 
     steps, state = open_run(out, meta, opts.resume, load_checkpoint)
     step = int(state["num_timesteps"])
     rng = np.random.default_rng([opts.seed, step])
-    session = TrainingSession(out, opts, state, step, steps, n_envs=1, name=spec.name, title=f"{spec.name} (seed {opts.seed})")
+    session = TrainingSession(
+        out, opts, state, step, steps, n_envs=1, name=spec.name, title=f"{spec.name} (seed {opts.seed})", on_validation=on_validation
+    )
 
     def snapshot() -> dict[str, Any]:
         return session.state(step, exploration_rate=epsilon(cfg, step, steps), replay_bytes=0)

@@ -8,17 +8,17 @@ from pathlib import Path
 from typing import Any
 
 from drivelab.errors import ConfigError, IncompatibleModelError
-from drivelab.rl.agents import AgentSpec, check_positive_int
+from drivelab.rl.agents import AgentSpec, check_positive_int, hyper_with
 from drivelab.rl.envs import make_vec_env
 from drivelab.rl.options import TrainOptions
 from drivelab.rl.runfolder import PRETRAINED_DIR, load_sb3_checkpoint, read_run, save_sb3_checkpoint, save_sb3_policy
-from drivelab.rl.session import TrainingSession, open_run, run_card
+from drivelab.rl.session import OnValidation, TrainingSession, open_run, run_card
 
 # torch, Stable-Baselines3 and the cloned model are imported when a run starts: importing the trainer stays fast.
 
 
 def _hyper(spec: AgentSpec, opts: TrainOptions) -> Any:
-    h = spec.hyper
+    h = hyper_with(spec, opts.hyper_overrides)
     if opts.buffer_size is not None and hasattr(h, "buffer_size"):
         h = dataclasses.replace(h, buffer_size=check_positive_int("--buffer", opts.buffer_size))
     return h
@@ -38,7 +38,7 @@ def _copy_pretrained(model_dir: str | None, out: Path) -> Path:
     return dst
 
 
-def train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dict[str, Any]:
+def train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path, on_validation: OnValidation | None = None) -> dict[str, Any]:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -64,7 +64,7 @@ def train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path) -> dic
         meta = run_card(spec, opts, hyper, steps, model.observation_space, model.action_space)
         steps, state = open_run(out, meta, opts.resume, lambda ckpt: load_sb3_checkpoint(model, ckpt))
         title = f"{spec.name} on {opts.env_id or 'LaneFollow-v0'} (seed {opts.seed})"
-        session = TrainingSession(out, opts, state, int(model.num_timesteps), steps, opts.n_envs, spec.name, title)
+        session = TrainingSession(out, opts, state, int(model.num_timesteps), steps, opts.n_envs, spec.name, title, on_validation)
         train_fn = model.train
 
         def timed_train(*a: Any, **kw: Any) -> None:

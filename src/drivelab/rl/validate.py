@@ -25,7 +25,7 @@ import os
 import random
 import shutil
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -173,11 +173,19 @@ def validate_foreign(run: Path, checkpoint: str, env_steps: int, seeds: Sequence
     return ReturnScore(int(env_steps), s["episodes"], s["mean_return"], s["std_return"], round(time.perf_counter() - t, 2))
 
 
-class Validator:
-    """Validates the policy every ``eval_every`` env steps and keeps the best one as ``RUN/best``."""
+#: called after each validation with its row of learning_curve.csv and the best score so far
+OnValidation = Callable[[dict[str, Any], "ValidationScore | ReturnScore"], None]
 
-    def __init__(self, out: Path, opts: TrainOptions, curve: CurveWriter, state: dict[str, Any], step: int) -> None:
+
+class Validator:
+    """Validates the policy every ``eval_every`` env steps and keeps the best one as ``RUN/best``; ``on_validation``
+    (if given) hears of each validation."""
+
+    def __init__(
+        self, out: Path, opts: TrainOptions, curve: CurveWriter, state: dict[str, Any], step: int, on_validation: OnValidation | None = None
+    ) -> None:
         check_validation_options(opts)
+        self.on_validation = on_validation
         self.out, self.every, self.curve = out, opts.eval_every, curve
         self.foreign = opts.env_id is not None  # validated by its mean return on foreign.FOREIGN_VALIDATION_SEEDS
         self.tracks = check_val_tracks(opts.val_tracks) if self.every and not self.foreign else ()
@@ -230,6 +238,8 @@ class Validator:
                 f"RMSE {score.lateral_rmse_m:.3f} m, {score.mean_speed_mph:.1f} mph"
             )
         self.curve.add(row)
+        if self.on_validation is not None:
+            self.on_validation(dict(row), self.best)
         if log is not None:
             log(f"validation at {step:,} steps: {text} ({score.eval_s:.0f} s)" + ("  -> best" if is_best else ""))
         return score
