@@ -36,7 +36,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.handler(args) or 0)
     except ModuleNotFoundError as e:  # an optional stage whose extra is not installed
-        extra = {"stable_baselines3": "rl", "websockets": "cockpit" if args.command == "cockpit" else "bridge"}.get(
+        extra = {"stable_baselines3": "rl", "ray": "ray", "websockets": "cockpit" if args.command == "cockpit" else "bridge"}.get(
             (e.name or "").split(".")[0]
         )
         hint = f"pip install 'drivelab[{extra}]'" if extra else "reinstall drivelab with its extras (make install-test)"

@@ -1,4 +1,4 @@
-"""``drivelab rl ...``: deep reinforcement learning (``rl train``, ``rl agents``)."""
+"""``drivelab rl ...``: deep reinforcement learning (``rl train``, ``rl sweep``, ``rl score``, ``rl agents``)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from pathlib import Path
 
 from drivelab.cli.common import track_range
 from drivelab.rl.options import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
+
+RAY_HINT = "pip install -e '.[ray]'"  # drivelab.rl.sweep.RAY_HINT; the parser does not import the sweep (it starts fast)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,6 +37,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--pretrained", default=None, help="dqn-pre-cnn: a model folder from drivelab train")
     t.add_argument("--fine-tune", action="store_true", help="dqn-pre-cnn: train the PilotNet trunk too (default: frozen)")
     t.add_argument("--buffer", type=int, default=None, help="replay capacity in transitions (default: the agent's)")
+    t.add_argument(
+        "--hyper",
+        type=_key_value,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one of the agent's hyper-parameters, e.g. --hyper learning_rate=3e-4 (repeatable; the scalar fields of its "
+        "DQNConfig, SACConfig or QLearningConfig in drivelab.rl.agents; a bad key lists the valid ones)",
+    )
     t.add_argument("--checkpoint-every", type=int, default=10_000, help="env steps between checkpoints (default 10000)")
     t.add_argument("--no-replay", action="store_true", help="do not save the replay buffer with checkpoints (resume refills it)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -67,6 +78,70 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     t.set_defaults(handler=_train)
 
+    sw = rl.add_parser(
+        "sweep",
+        help="agents x seeds x hyper-parameters as Ray Tune trials; a table (mean ± std over seeds) and a plot",
+        description="Train every agent x grid setting x seed as one Ray Tune trial (a drivelab rl train run, validated as it "
+        "validates) and write OUT/sweep.csv, OUT/sweep.md (mean ± std over the seeds) and OUT/learning_curves.png. The "
+        "figures come back to this process as Tune metrics (no shared filesystem needed); --resume runs only the trials "
+        f"not yet recorded in OUT/trials/. Needs Ray: {RAY_HINT}",
+    )
+    sw.add_argument("--agents", required=True, type=_names, help="agents, comma-separated, e.g. dqn-waypoints,sac (drivelab rl agents)")
+    sw.add_argument("--seeds", type=_seeds, default=[0], help="training seeds: '0-2' or '0,3,5' (default 0)")
+    sw.add_argument("--steps", type=int, default=None, help="env steps of every trial (default: each agent's own)")
+    sw.add_argument(
+        "--grid",
+        type=_key_values,
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="hyper-parameter values to try, e.g. --grid learning_rate=1e-4,5e-4 (repeatable: every combination is a setting; "
+        "KEY: a scalar field of every agent's DQNConfig, SACConfig or QLearningConfig)",
+    )
+    sw.add_argument("--out", required=True, type=Path, help="the sweep folder")
+    sw.add_argument(
+        "--ray",
+        nargs="?",
+        const=None,
+        default=None,
+        metavar="ADDRESS",
+        help="join the Ray cluster at ADDRESS ('auto', HOST:6379 or ray://HOST:10001); without ADDRESS (or without --ray) "
+        "a local Ray instance of --cpus CPUs is started",
+    )
+    sw.add_argument("--cpus", type=int, default=None, help="CPUs of the local Ray instance (default: the CPUs this process may use)")
+    sw.add_argument(
+        "--cpus-per-trial",
+        type=float,
+        default=1.0,
+        help="Ray CPUs each trial holds (default 1; give --envs N trials N): trials run side by side as the CPUs allow",
+    )
+    sw.add_argument("--resume", action="store_true", help="continue the sweep in --out: recorded trials are not run again")
+    sw.add_argument("--envs", type=int, default=1, help="envs per trial (default 1: the sweep runs trials side by side instead)")
+    sw.add_argument("--buffer", type=int, default=None, help="replay capacity of every trial (default: the agent's)")
+    sw.add_argument("--pretrained", default=None, help="dqn-pre-cnn: a model folder from drivelab train (readable on every node)")
+    sw.add_argument("--threads", type=int, default=1, help="torch threads of each trial's learner (default 1)")
+    sw.add_argument("--eval-every", type=int, default=DEFAULT_EVAL_EVERY, help=f"validate every N env steps (default {DEFAULT_EVAL_EVERY})")
+    sw.add_argument(
+        "--val-tracks",
+        type=track_range,
+        default=list(DEFAULT_VAL_TRACKS),
+        help=f"validation tracks among the reserved 9990-9999 (default {DEFAULT_VAL_TRACKS[0]}-{DEFAULT_VAL_TRACKS[-1]})",
+    )
+    sw.add_argument(
+        "--val-seconds",
+        type=float,
+        default=DEFAULT_VAL_MAX_SECONDS,
+        help=f"a validation drive ends after a lap or this many simulated seconds (default {DEFAULT_VAL_MAX_SECONDS:g})",
+    )
+    sw.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=10_000,
+        help="env steps between a trial's checkpoints (an interrupted trial continues from its last; default 10000)",
+    )
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(handler=_sweep)
+
     sc = rl.add_parser(
         "score",
         help="mean return of a run trained on a foreign env (--env): one episode per test seed",
@@ -83,6 +158,37 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     a = rl.add_parser("agents", help="list the agents")
     a.set_defaults(handler=_agents)
+
+
+def _key_value(text: str) -> tuple[str, str]:
+    """'learning_rate=3e-4' -> ('learning_rate', '3e-4') (the library converts and checks the value)."""
+    key, eq, value = text.partition("=")
+    if not eq or not key.strip() or not value.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, e.g. learning_rate=3e-4, got {text!r}")
+    return key.strip(), value.strip()
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected names, comma-separated, e.g. dqn-waypoints,sac, got {text!r}")
+    return names
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return track_range(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected training seeds (integers >= 0) like '0', '0-2' or '0,3,5', got {text!r}") from None
+
+
+def _key_values(text: str) -> tuple[str, tuple[str, ...]]:
+    """'learning_rate=1e-4,5e-4' -> ('learning_rate', ('1e-4', '5e-4')) (the library converts and checks the values)."""
+    key, eq, values = text.partition("=")
+    vals = tuple(v.strip() for v in values.split(",") if v.strip())
+    if not eq or not key.strip() or not vals:
+        raise argparse.ArgumentTypeError(f"expected KEY=V1,V2, e.g. learning_rate=1e-4,5e-4, got {text!r}")
+    return key.strip(), vals
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -103,6 +209,7 @@ def _train(args: argparse.Namespace) -> int:
             pretrained=args.pretrained,
             freeze=not args.fine_tune,
             buffer_size=args.buffer,
+            hyper_overrides=tuple(args.hyper),
             checkpoint_every=args.checkpoint_every,
             save_replay=not args.no_replay,
             progress=not args.no_progress,
@@ -134,6 +241,45 @@ def _train(args: argparse.Namespace) -> int:
             f"autonomy {best.autonomy_pct:.1f} %, RMSE {best.lateral_rmse_m:.3f} m (drivelab evaluate {args.out} drives it; "
             f"{args.out / 'checkpoint'}: the last)"
         )
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from drivelab.rl.sweep import SweepOptions, sweep
+
+    result = sweep(
+        SweepOptions(
+            agents=tuple(args.agents),
+            seeds=tuple(args.seeds),
+            out=args.out,
+            steps=args.steps,
+            grid=tuple(args.grid),
+            ray_address=args.ray,
+            num_cpus=args.cpus,
+            cpus_per_trial=args.cpus_per_trial,
+            resume=args.resume,
+            n_envs=args.envs,
+            eval_every=args.eval_every,
+            val_tracks=tuple(args.val_tracks),
+            val_max_seconds=args.val_seconds,
+            buffer_size=args.buffer,
+            pretrained=args.pretrained,
+            torch_threads=args.threads,
+            checkpoint_every=args.checkpoint_every,
+            progress=not args.no_progress,
+        )
+    )
+    print(result.markdown)
+    n = len(result.trials)
+    print(
+        f"{args.out}: {n - len(result.unfinished)}/{n} trials recorded ({len(result.ran)} run by this call); "
+        f"{args.out / 'sweep.csv'}, {args.out / 'learning_curves.png'}"
+    )
+    for name, error in result.errors.items():
+        print(f"trial {name} failed: {error}")
+    if result.unfinished:
+        print(f"{len(result.unfinished)} trial(s) unfinished: rerun the same command with --resume to run them")
+        return 1
     return 0
 
 
