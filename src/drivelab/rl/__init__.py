@@ -13,9 +13,10 @@
   :mod:`~drivelab.rl.train_qlearning` and :mod:`~drivelab.rl.train_sb3`, on what they share
   (:mod:`~drivelab.rl.session`: resume, episode rows, clock, checkpoints; :mod:`~drivelab.rl.learning_curve`);
 - :mod:`~drivelab.rl.validate`: validation during training and the best checkpoint;
+- :mod:`~drivelab.rl.sweep`: ``drivelab rl sweep``, agents × seeds × hyper-parameters as Ray Tune trials of ``train()``;
 - :mod:`~drivelab.rl.pilot`: a trained run as a :class:`drivelab.types.Pilot` for the evaluator.
 
-The modules form layers (``pyproject.toml``'s second import-linter contract): the trainer above
+The modules form layers (``pyproject.toml``'s second import-linter contract): the sweep above the trainer, the trainer above
 validation, validation above the pilot, the run folder's format at the bottom.
 
 Nothing here is imported by ``import drivelab``; torch and SB3 load on first use.

@@ -19,7 +19,7 @@ A setting is one combination of the ``--grid`` values (``learning_rate=0.0005__b
 without a grid); a trial's name is ``<agent>__<setting>__seed=<seed>``. ``--resume`` runs only the trials that have
 no record (a trial interrupted midway continues from its run folder's last checkpoint when it lands on the node that
 holds it, as ``drivelab rl train --resume`` does; elsewhere it starts over). The std is the sample standard deviation
-over the seeds (n − 1; empty for one seed).
+over the seeds (n − 1; nan for a single seed).
 
 Ray is an optional extra (``pip install -e '.[ray]'``), imported only when a sweep runs.
 """
