@@ -372,7 +372,9 @@ def _quiet_tune() -> Iterator[None]:
     os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
     tune_log = logging.getLogger("ray.tune")
     level = tune_log.level
-    tune_log.setLevel(logging.ERROR)  # its interruption notes name Tuner.restore: the sweep says --resume itself
+    # its notes name Tuner.restore and it logs a failed trial's traceback: the sweep prints --resume and each failed trial's
+    # error (the last line; the whole traceback in the error file it names) itself
+    tune_log.setLevel(logging.CRITICAL)
     try:
         yield
     finally:
