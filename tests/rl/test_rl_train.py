@@ -85,6 +85,8 @@ def test_short_qlearning_run_beats_a_random_policy_and_drives_in_the_evaluator(t
 def test_checkpoint_resume_keeps_the_step_count_and_the_exploration_schedule(tmp_path, monkeypatch):
     import tempfile
 
+    import torch._dynamo  # noqa: F401 - torch's first optimizer imports it, which makes its cache folder in the temp dir
+
     system_tmp = tmp_path / "system_tmp"  # where SB3's default logger would create SB3-<date> folders
     system_tmp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
