@@ -227,13 +227,18 @@ def _train(args: argparse.Namespace) -> int:
         f"({state['num_timesteps'] / max(wall, 1e-9):.0f} steps/s, learner {state['learner_s'] / max(wall, 1e-9):.0%} of the time); "
         f"curve in {args.out / 'learning_curve.png'}"
     )
-    from drivelab.rl.validate import ReturnScore, read_best
+    from drivelab.rl.validate import ReturnScore, ScenarioScore, read_best
 
     best = read_best(args.out)
     if isinstance(best, ReturnScore):
         print(
             f"best checkpoint {args.out / 'best'}: {best.env_steps:,} steps, mean return {best.mean_return:.1f} over "
             f"{best.episodes} validation episodes (drivelab rl score {args.out} grades it on 20 test episodes)"
+        )
+    elif isinstance(best, ScenarioScore):
+        print(
+            f"best checkpoint {args.out / 'best'}: {best.env_steps:,} steps, driving score {best.driving_score:.1f} over "
+            f"{best.runs} validation scenario runs, {best.collisions} collisions (drivelab evaluate {args.out} --scenario all grades it)"
         )
     elif best is not None:
         print(

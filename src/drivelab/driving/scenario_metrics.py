@@ -245,7 +245,8 @@ def run_scenario(
     cfg = ScenarioConfig(scenario, seed)
     sc = cfg.build(sim.track)
     route = sc.route_m if sc.route_m is not None else sim.track.length_m
-    limit = max_seconds or route_time_limit_s(route, speed_mps, [o.speed_mps for o in sc.obstacles])
+    limit = route_time_limit_s(route, speed_mps, [o.speed_mps for o in sc.obstacles])
+    limit = min(limit, max_seconds) if max_seconds else limit  # a cap (a quick look), never more than the route's own
     given = [p for p in parts if isinstance(p, WarningPart)]
     if len(given) > 1 or (given and (estimator is not None or warning is not None)):
         raise ValueError("run_scenario: pass one WarningPart in parts, or estimator/warning, not both")

@@ -11,8 +11,19 @@ import numpy as np
 
 EPISODE_FIELDS = ("env_steps", "wall_s", "episode", "return", "length", "progress_m", "lap_fraction", "laps", "end_reason", "track")
 #: a validation row (``episode`` empty): clean laps of laps driven on the validation tracks, autonomy, RMSE, speed, 1 if it became the best
-#: (a foreign env's validation: ``val_laps`` holds its episodes, ``val_return`` their mean return)
-VAL_FIELDS = ("val_clean_laps", "val_laps", "val_autonomy_pct", "val_rmse_m", "val_mph", "val_best", "val_return")
+#: (a foreign env's validation: ``val_laps`` holds its episodes, ``val_return`` their mean return; an obstacle agent's:
+#: ``val_laps`` its scenario runs, ``val_driving_score`` their mean driving score, ``val_collisions``)
+VAL_FIELDS = (
+    "val_clean_laps",
+    "val_laps",
+    "val_autonomy_pct",
+    "val_rmse_m",
+    "val_mph",
+    "val_best",
+    "val_return",
+    "val_driving_score",
+    "val_collisions",
+)
 CURVE_FIELDS = EPISODE_FIELDS + VAL_FIELDS
 
 
@@ -99,8 +110,13 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
         vx = np.array([float(r["env_steps"]) for r in vals])
         vw = np.array([float(r["wall_s"]) for r in vals]) / 60
         foreign = vals[-1].get("val_return") not in (None, "")  # a foreign env: its mean return
+        scenarios = vals[-1].get("val_driving_score") not in (None, "")  # an obstacle agent: its driving score
         if foreign:
             series = [(np.array([float(r["val_return"]) for r in vals]), "o-", "tab:green", "mean return")]
+        elif scenarios:
+            ds = np.array([float(r["val_driving_score"]) for r in vals])
+            hit = np.array([100 * float(r["val_collisions"]) / max(float(r["val_laps"]), 1) for r in vals])
+            series = [(ds, "o-", "tab:green", "driving score"), (hit, "s--", "tab:red", "collisions per 100 runs")]
         else:
             clean = np.array([100 * float(r["val_clean_laps"]) / max(float(r["val_laps"]), 1) for r in vals])
             auto = np.array([float(r["val_autonomy_pct"]) for r in vals])
@@ -116,7 +132,8 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
                 ax.set_ylim(-3, 103)
             ax.set_xlim(left=0)
             ax.set_xlabel(xlabel)
-            ax.set_ylabel(f"validation, {vals[-1]['val_laps']} {'episode' if foreign else 'track'}(s)")
+            unit = "episode" if foreign else "scenario run" if scenarios else "track"
+            ax.set_ylabel(f"validation, {vals[-1]['val_laps']} {unit}(s)")
             ax.grid(alpha=0.3)
         axes[-1, 0].legend(loc="lower right", fontsize=8)
     if rows:

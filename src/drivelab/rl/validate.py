@@ -36,6 +36,7 @@ import numpy as np
 from drivelab.driving import evaluate
 from drivelab.errors import FileFormatError
 from drivelab.rl import foreign
+from drivelab.rl.agents import agent_spec
 from drivelab.rl.learning_curve import CurveWriter
 from drivelab.rl.options import TrainOptions, check_val_tracks, check_validation_options
 from drivelab.rl.pilot import RLPilot
@@ -85,6 +86,26 @@ class ValidationScore(_Score):
 
 
 @dataclass(frozen=True)
+class ScenarioScore(_Score):
+    """One validation of an obstacle agent: its scenario runs on the validation tracks (each of its training scenarios,
+    with the validation scenario seeds), scored as the AGV evaluation scores them."""
+
+    env_steps: int
+    runs: int
+    driving_score: float  #: mean over the runs of CARLA's route completion × Π penalties
+    collisions: int
+    route_completion_pct: float
+    correct_stops: int
+    unnecessary_stops: int
+    interventions: int  #: the safety driver's (off the road)
+    eval_s: float
+
+    def key(self) -> tuple[float, float, float]:
+        """The order of scores: a higher driving score, then fewer collisions, then fewer interventions."""
+        return (round(self.driving_score, 6), -float(self.collisions), -float(self.interventions))
+
+
+@dataclass(frozen=True)
 class ReturnScore(_Score):
     """One validation of a policy on a foreign env (``--env``): its mean return over the validation episodes."""
 
@@ -99,7 +120,10 @@ class ReturnScore(_Score):
         return (round(self.mean_return, 6),)
 
 
-def read_best(run: Path) -> ValidationScore | ReturnScore | None:
+Score = ValidationScore | ScenarioScore | ReturnScore
+
+
+def read_best(run: Path) -> Score | None:
     d = best_dir(run)
     if d is None:
         return None
@@ -108,10 +132,11 @@ def read_best(run: Path) -> ValidationScore | ReturnScore | None:
         data = json.loads(p.read_text())
     except ValueError as e:
         raise FileFormatError(p, f"not valid JSON ({e})") from None
-    return (ReturnScore if "mean_return" in data else ValidationScore).from_json(data, p)
+    kind = ReturnScore if "mean_return" in data else ScenarioScore if "driving_score" in data else ValidationScore
+    return kind.from_json(data, p)
 
 
-def promote(run: Path, candidate: Path, score: ValidationScore | ReturnScore) -> Path:
+def promote(run: Path, candidate: Path, score: Score) -> Path:
     """Make ``candidate`` the run's best checkpoint (with its score.json), by renames."""
     write_json(candidate / SCORE_NAME, score.to_json())
     best, old = Path(run) / BEST_DIR, Path(run) / (BEST_DIR + ".old")
@@ -164,6 +189,50 @@ def validate(run: Path, checkpoint: str, env_steps: int, tracks: Sequence[int], 
     )
 
 
+#: the scenario seeds of an obstacle agent's validation runs (training seeds: the validation tracks are never trained on)
+VALIDATION_SCENARIO_SEEDS = (0,)
+
+
+def validate_scenarios(
+    run: Path, checkpoint: str, env_steps: int, tracks: Sequence[int], scenarios: Sequence[str], max_seconds: float | None = None
+) -> ScenarioScore:
+    """Grade the policy in ``RUN/checkpoint`` on ``tracks`` × ``scenarios`` × :data:`VALIDATION_SCENARIO_SEEDS`, as
+    ``drivelab evaluate --scenario`` does (its routes, its time limits — or ``max_seconds`` if shorter —, the safety
+    driver off the road only), in this process."""
+    from drivelab.driving.backends import InProcess, run_episodes
+    from drivelab.driving.episodes import BuiltPilot, Episode
+
+    t = time.perf_counter()
+    with kept_rng_state():
+        import torch
+
+        threads = torch.get_num_threads()
+        pilot = RLPilot(run, checkpoint=checkpoint)
+        try:
+            recipe = BuiltPilot(pilot)
+            episodes = [
+                Episode(recipe, tr, scenario=name, scenario_seed=seed, max_seconds=max_seconds)
+                for tr in tracks
+                for name in scenarios
+                for seed in VALIDATION_SCENARIO_SEEDS
+            ]
+            runs = [r.scenario for r in run_episodes(episodes, InProcess(), progress=False)]
+        finally:
+            torch.set_num_threads(threads)
+    n = max(len(runs), 1)
+    return ScenarioScore(
+        env_steps=int(env_steps),
+        runs=len(runs),
+        driving_score=round(sum(r.driving_score for r in runs) / n, 3),  # type: ignore[union-attr]
+        collisions=sum(sum(r.collisions.values()) for r in runs),  # type: ignore[union-attr]
+        route_completion_pct=round(sum(r.route_completion_pct for r in runs) / n, 3),  # type: ignore[union-attr]
+        correct_stops=sum(r.correct_stops for r in runs),  # type: ignore[union-attr]
+        unnecessary_stops=sum(r.unnecessary_stops for r in runs),  # type: ignore[union-attr]
+        interventions=sum(r.interventions for r in runs),  # type: ignore[union-attr]
+        eval_s=round(time.perf_counter() - t, 2),
+    )
+
+
 def validate_foreign(run: Path, checkpoint: str, env_steps: int, seeds: Sequence[int]) -> ReturnScore:
     """Grade the policy in ``RUN/checkpoint`` of a foreign-env run by its mean return, one episode per seed."""
     t = time.perf_counter()
@@ -174,7 +243,7 @@ def validate_foreign(run: Path, checkpoint: str, env_steps: int, seeds: Sequence
 
 
 #: called after each validation with its row of learning_curve.csv and the best score so far
-OnValidation = Callable[[dict[str, Any], "ValidationScore | ReturnScore"], None]
+OnValidation = Callable[[dict[str, Any], "Score"], None]
 
 
 class Validator:
@@ -189,8 +258,11 @@ class Validator:
         self.out, self.every, self.curve = out, opts.eval_every, curve
         self.foreign = opts.env_id is not None  # validated by its mean return on foreign.FOREIGN_VALIDATION_SEEDS
         self.tracks = check_val_tracks(opts.val_tracks) if self.every and not self.foreign else ()
+        # an obstacle agent is validated on its scenarios (driving score, then collisions), not on plain laps
+        trained_on = dict(agent_spec(opts.agent).env_overrides).get("scenarios", ())
+        self.scenarios = tuple(n for n in trained_on if n != "none") if not self.foreign else ()
         self.max_seconds = opts.val_max_seconds
-        self.best: ValidationScore | ReturnScore | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
+        self.best: Score | None = read_best(out) if opts.resume else None  # a resumed run keeps its best score
         self.total_s = float(state.get("validation_s", 0.0))
         self.session_s = 0.0
         self.last_at = int(state.get("validated_at", -1))
@@ -200,16 +272,18 @@ class Validator:
     def due(self, step: int) -> bool:
         return step >= self.next_at
 
-    def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> ValidationScore | ReturnScore:
+    def run(self, step: int, wall_s: float, save_candidate: Any, log: Any = None) -> Score:
         """Save the policy with ``save_candidate(folder)``, grade it, promote it if it is the best so far."""
         self.next_at = (step // self.every + 1) * self.every
         cand = self.out / CANDIDATE_DIR
         shutil.rmtree(cand, ignore_errors=True)
         cand.mkdir()
         save_candidate(cand)
-        score: ValidationScore | ReturnScore
+        score: Score
         if self.foreign:
             score = validate_foreign(self.out, CANDIDATE_DIR, step, foreign.FOREIGN_VALIDATION_SEEDS)
+        elif self.scenarios:
+            score = validate_scenarios(self.out, CANDIDATE_DIR, step, self.tracks, self.scenarios, self.max_seconds)
         else:
             score = validate(self.out, CANDIDATE_DIR, step, self.tracks, self.max_seconds)
         is_best = score.beats(self.best)
@@ -225,6 +299,12 @@ class Validator:
         if isinstance(score, ReturnScore):
             row.update(val_laps=score.episodes, val_return=score.mean_return)
             text = f"mean return {score.mean_return:.1f} ± {score.std_return:.1f} over {score.episodes} episodes"
+        elif isinstance(score, ScenarioScore):
+            row.update(val_laps=score.runs, val_driving_score=score.driving_score, val_collisions=score.collisions)
+            text = (
+                f"driving score {score.driving_score:.1f} over {score.runs} scenario runs, {score.collisions} collisions, "
+                f"{score.interventions} interventions, stops {score.correct_stops} ok / {score.unnecessary_stops} unnecessary"
+            )
         else:
             row.update(
                 val_clean_laps=score.clean_laps,
@@ -251,5 +331,10 @@ class Validator:
         b = self.best
         if b is None:
             return ""
-        what = f"{b.mean_return:.0f}" if isinstance(b, ReturnScore) else f"{b.clean_laps}/{b.tracks}"
+        if isinstance(b, ReturnScore):
+            what = f"{b.mean_return:.0f}"
+        elif isinstance(b, ScenarioScore):
+            what = f"DS {b.driving_score:.0f}"
+        else:
+            what = f"{b.clean_laps}/{b.tracks}"
         return f"  best {what} @{b.env_steps // 1000}k"
