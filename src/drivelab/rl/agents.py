@@ -63,15 +63,36 @@ class SACConfig:
 
 
 @dataclass(frozen=True)
+class PPOConfig:
+    """PPO (Schulman et al. 2017) as Stable-Baselines3 runs it, on vectorised envs: on-policy, so no replay buffer and
+    cheap per env step (one batch of updates per rollout), the Roach teacher's algorithm."""
+
+    learning_rate: float = 3e-4  #: Adam's step size
+    n_steps: int = 1024  #: env steps per env in a rollout
+    batch_size: int = 256  #: transitions per gradient step
+    n_epochs: int = 10  #: passes over each rollout
+    gamma: float = 0.99  #: discount factor
+    gae_lambda: float = 0.95  #: λ of the generalised advantage estimate
+    clip_range: float = 0.2  #: the policy ratio's clip
+    ent_coef: float = 0.01  #: entropy bonus
+    vf_coef: float = 0.5  #: the value loss's weight
+    max_grad_norm: float = 0.5  #: gradient clipping (global L2 norm)
+    #: train on rewards divided by a running estimate of the return's std (SB3's VecNormalize, rewards only: the
+    #: observation is scaled by fixed factors in the network, so nothing of it is needed to drive)
+    normalize_reward: bool = True
+    net_arch: tuple[int, ...] = (256, 256)  #: hidden layers of the policy and the value networks
+
+
+@dataclass(frozen=True)
 class AgentSpec:
     """An agent: its algorithm, the LaneFollow-v0 observation it sees, its network and defaults."""
 
     name: str
-    algorithm: str  #: "qlearning", "dqn" or "sac"
+    algorithm: str  #: "qlearning", "dqn", "sac" or "ppo"
     description: str
     vf: str  #: LaneFollow-v0's visual features (``pretrained`` is ``image`` at the rig's size plus PilotNet's preprocessing)
     extractor: str | None  #: a key of :data:`drivelab.rl.networks.EXTRACTORS`
-    hyper: Any  #: QLearningConfig | DQNConfig | SACConfig
+    hyper: Any  #: QLearningConfig | DQNConfig | SACConfig | PPOConfig
     default_steps: int
     env_overrides: tuple[tuple[str, Any], ...] = field(default_factory=tuple)  #: EnvConfig fields changed for this agent
     image_size: tuple[int, int] = (84, 84)
@@ -113,6 +134,20 @@ AVOID_PASSING_ZONE_M = (40.0, 20.0)
 #: the ``clearance`` term's weight: fully inside an obstacle's 0.5 m clearance costs 1.5x what progress pays at 10 mph,
 #: a dense signal long before the collision's one-off −20
 AVOID_CLEARANCE_WEIGHT = -0.5
+
+#: ppo-teacher's steering values (finer near 0: a pass's plateau and the way back steer gently) ...
+TEACHER_STEERING = (-0.6, -0.4, -0.25, -0.15, -0.07, 0.0, 0.07, 0.15, 0.25, 0.4, 0.6)
+#: ... and target speeds: standing (a blocked road: stop and wait), 5 and 10 mph (the limit); 11 × 3 = 33 actions
+TEACHER_SPEEDS_MPS = (0.0, 2.2352, 4.4704)
+#: its training episodes: lane following and every named scenario, road_blocked included (the env ends it once the car
+#: has stood before the blocked road: the correct stop)
+TEACHER_SCENARIOS = ("none", "lane_box", "lane_cones", "stopped_car", "lane_blocked", "road_blocked", "shoulder", "slow_vehicle")
+#: (ahead, behind) m of its passing zone: behind, 12 m (~2.7 s at 10 mph) leaves the rest of the 5 s to be back in the lane
+#: under the center term (dqn-avoid's 20 m left 0.5 s)
+TEACHER_PASSING_ZONE_M = (40.0, 12.0)
+#: a collision or leaving the road costs 100, what ~45 m of progress pays: with −20 (LaneFollow-v0's) a collision near a
+#: route's end cost less than the swerve round the obstacle; 45 m is more than any pass gains
+TEACHER_CRASH = -100.0
 
 AGENTS: dict[str, AgentSpec] = {
     a.name: a
@@ -192,6 +227,25 @@ AGENTS: dict[str, AgentSpec] = {
                 ("obstacles_ahead", 4),
                 ("passing_zone_m", AVOID_PASSING_ZONE_M),
                 ("reward", replace(lane_follow_reward(), clearance=AVOID_CLEARANCE_WEIGHT)),
+            ),
+        ),
+        AgentSpec(
+            "ppo-teacher",
+            "ppo",
+            "the privileged teacher: PPO on waypoints + the 4 nearest obstacles (ground truth) + (v, d, φ), every scenario "
+            "(road_blocked too); 11 steering × 3 target speeds (0, 5, 10 mph)",
+            "waypoints",
+            "vector",
+            PPOConfig(),
+            1_000_000,
+            (
+                ("action", "cruise"),
+                ("steering_values", TEACHER_STEERING),
+                ("speed_values_mps", TEACHER_SPEEDS_MPS),
+                ("scenarios", TEACHER_SCENARIOS),
+                ("obstacles_ahead", 4),
+                ("passing_zone_m", TEACHER_PASSING_ZONE_M),
+                ("reward", replace(lane_follow_reward(), center=-0.5, clearance=AVOID_CLEARANCE_WEIGHT, crash=TEACHER_CRASH)),
             ),
         ),
         AgentSpec(

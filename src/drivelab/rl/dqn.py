@@ -1,4 +1,4 @@
-"""DQN (with Double DQN) and SAC from Stable-Baselines3, with a replay buffer sized and checked before allocation.
+"""DQN (with Double DQN), SAC and PPO from Stable-Baselines3; the replay buffers sized and checked before allocation.
 
 SB3 supplies the replay buffer (uint8 images stay uint8), the ε schedule, Huber loss, gradient
 clipping and the target network θ⁻ (a separate copy, synchronised every K env steps). It has
@@ -14,11 +14,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
-from stable_baselines3 import DQN, SAC
+from stable_baselines3 import DQN, PPO, SAC
 from stable_baselines3.common.logger import Logger
 
 from drivelab.errors import ConfigError
-from drivelab.rl.agents import AgentSpec, DQNConfig, SACConfig
+from drivelab.rl.agents import AgentSpec, DQNConfig, PPOConfig, SACConfig
 from drivelab.rl.networks import EXTRACTORS
 
 
@@ -95,13 +95,14 @@ def build_model(
     spec: AgentSpec,
     env: Any,
     seed: int,
-    hyper: DQNConfig | SACConfig,
+    hyper: DQNConfig | SACConfig | PPOConfig,
     pretrained: str | None = None,
     freeze: bool = True,
     memory_limit_bytes: int | None = None,
-) -> DQN | SAC:
+) -> DQN | SAC | PPO:
     """The SB3 model of an agent on a vectorised env (replay size checked first)."""
-    check_replay_memory(env.observation_space, env.action_space, hyper.buffer_size, env.num_envs, memory_limit_bytes)
+    if hasattr(hyper, "buffer_size"):
+        check_replay_memory(env.observation_space, env.action_space, hyper.buffer_size, env.num_envs, memory_limit_bytes)
     dict_obs = isinstance(env.observation_space, gym.spaces.Dict)
     policy_kwargs: dict[str, Any] = {"net_arch": list(hyper.net_arch)}
     extractor = spec.extractor
@@ -112,6 +113,27 @@ def build_model(
         if extractor == "pilotnet":
             policy_kwargs["features_extractor_kwargs"] = {"pretrained": pretrained, "freeze": freeze}
     policy = "MultiInputPolicy" if dict_obs else ("CnnPolicy" if len(env.observation_space.shape) == 3 else "MlpPolicy")
+    if isinstance(hyper, PPOConfig):
+        model = PPO(
+            policy=policy,
+            env=env,
+            learning_rate=hyper.learning_rate,
+            n_steps=hyper.n_steps,
+            batch_size=hyper.batch_size,
+            n_epochs=hyper.n_epochs,
+            gamma=hyper.gamma,
+            gae_lambda=hyper.gae_lambda,
+            clip_range=hyper.clip_range,
+            ent_coef=hyper.ent_coef,
+            vf_coef=hyper.vf_coef,
+            max_grad_norm=hyper.max_grad_norm,
+            policy_kwargs=policy_kwargs,
+            seed=seed,
+            verbose=0,
+            device="cpu",
+        )
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        return model
     common = dict(
         policy=policy,
         env=env,

@@ -134,9 +134,10 @@ def _load_policy(ckpt: Path, run: Path, meta: dict[str, Any], spec: Any, obs_typ
         def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
             return self.observation_space.sample(), 0.0, True, False, {}
 
+    tiny = {"buffer_size": 1} if hasattr(spec.hyper, "buffer_size") else {}  # no replay to drive
     hyper = replace(
         spec.hyper,
-        buffer_size=1,
+        **tiny,
         **{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items() if k not in ("buffer_size",)},
     )
     model = build_model(spec, DummyVecEnv([_Stub]), 0, hyper)

@@ -230,14 +230,22 @@ def load_qtable(q: np.ndarray, ckpt: Path, agent: str) -> None:
 
 
 def _policy_tensors(model: Any) -> dict[str, Any]:
-    tensors = dict(model.policy.state_dict())
+    """The policy's tensors, each stored once: PPO's actor and critic share one feature extractor under three names
+    (``features_extractor``, ``pi_…``, ``vf_…``), and safetensors refuses tensors that share memory."""
+    tensors, seen = {}, set()
+    for name, t in model.policy.state_dict().items():
+        key = (t.data_ptr(), tuple(t.shape))
+        if t.numel() and key in seen:
+            continue
+        seen.add(key)
+        tensors[name] = t
     if getattr(model, "log_ent_coef", None) is not None:
         tensors["sac.log_ent_coef"] = model.log_ent_coef.detach()
     return tensors
 
 
 def _optimizers(model: Any) -> dict[str, Any]:
-    if hasattr(model, "q_net"):
+    if hasattr(model, "q_net") or not hasattr(model, "actor"):  # DQN, PPO: one optimizer for the whole policy
         return {"policy": model.policy.optimizer}
     opts = {"actor": model.actor.optimizer, "critic": model.critic.optimizer}
     if getattr(model, "ent_coef_optimizer", None) is not None:
@@ -267,7 +275,7 @@ def save_sb3_checkpoint(model: Any, ckpt: Path, state: dict[str, Any], with_repl
         n_calls=int(getattr(model, "_n_calls", 0)),
         exploration_rate=float(getattr(model, "exploration_rate", 0.0)),
         optimizers=opt_meta,
-        replay=bool(with_replay and model.replay_buffer is not None),
+        replay=bool(with_replay and getattr(model, "replay_buffer", None) is not None),
     )
     if state["replay"]:
         save_replay(model.replay_buffer, ckpt / "replay.npz")
@@ -281,6 +289,11 @@ def load_policy_weights(model: Any, ckpt: Path) -> dict[str, Any]:
     tensors = load_tensors(ckpt / "model.safetensors")
     log_ent = tensors.pop("sac.log_ent_coef", None)
     own = model.policy.state_dict()
+    stored = {(t.data_ptr(), tuple(t.shape)): name for name, t in own.items() if name in tensors}
+    for name, t in own.items():  # a name stored once under another (:func:`_policy_tensors`)
+        alias = stored.get((t.data_ptr(), tuple(t.shape)))
+        if name not in tensors and alias is not None and t.numel():
+            tensors[name] = tensors[alias]
     bad = sorted(set(own) ^ set(tensors)) + [k for k in own if k in tensors and own[k].shape != tensors[k].shape]
     if bad:
         raise IncompatibleModelError(f"{ckpt}: the checkpoint does not fit this agent's network (first mismatch: {bad[0]})")

@@ -1,4 +1,4 @@
-"""The Stable-Baselines3 agents (DQN variants, SAC) on vectorised envs (:func:`drivelab.rl.train.train` picks it for them)."""
+"""The Stable-Baselines3 agents (DQN variants, SAC, PPO) on vectorised envs (:func:`drivelab.rl.train.train` picks it for them)."""
 
 from __future__ import annotations
 
@@ -58,11 +58,18 @@ def train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path, on_val
         if opts.freeze:  # the frozen trunk's features come from a copy of the cloned model kept in the run folder
             features_from = str(_copy_pretrained(opts.pretrained, out) if not opts.resume else out / PRETRAINED_DIR)
     env = make_vec_env(spec, opts.n_envs, opts.seed, opts.env_id, features_from=features_from, **dict(opts.env_overrides))
+    scaled = None  # PPO learns from rewards scaled by the return's running std; the records keep the env's own
+    if getattr(hyper, "normalize_reward", False):
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = scaled = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=hyper.gamma)
     caller_threads = torch.get_num_threads()
     try:
         model = build_model(spec, env, opts.seed, hyper, pretrained=pretrained, freeze=opts.freeze)
         meta = run_card(spec, opts, hyper, steps, model.observation_space, model.action_space)
         steps, state = open_run(out, meta, opts.resume, lambda ckpt: load_sb3_checkpoint(model, ckpt))
+        if scaled is not None and "reward_rms" in state:  # the scale a resumed run had reached
+            scaled.ret_rms.mean, scaled.ret_rms.var, scaled.ret_rms.count = (float(x) for x in state["reward_rms"])
         title = f"{spec.name} on {opts.env_id or 'LaneFollow-v0'} (seed {opts.seed})"
         session = TrainingSession(out, opts, state, int(model.num_timesteps), steps, opts.n_envs, spec.name, title, on_validation)
         train_fn = model.train
@@ -74,8 +81,13 @@ def train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path, on_val
         model.train = timed_train  # type: ignore[method-assign]
 
         def snapshot() -> dict[str, Any]:
-            replay_size = replay_bytes(model.observation_space, model.action_space, hyper.buffer_size, opts.n_envs)
-            return session.state(int(model.num_timesteps), replay_bytes=replay_size)
+            buffer = getattr(hyper, "buffer_size", 0)  # PPO has none
+            replay_size = replay_bytes(model.observation_space, model.action_space, buffer, opts.n_envs) if buffer else 0
+            extra: dict[str, Any] = {"replay_bytes": replay_size}
+            if scaled is not None:
+                r = scaled.ret_rms
+                extra["reward_rms"] = [float(r.mean), float(r.var), float(r.count)]
+            return session.state(int(model.num_timesteps), **extra)
 
         def save_checkpoint(ckpt: Path) -> None:
             save_sb3_checkpoint(model, ckpt, snapshot(), opts.save_replay)
@@ -86,12 +98,14 @@ def train_sb3(spec: AgentSpec, opts: TrainOptions, steps: int, out: Path, on_val
         class Progress(BaseCallback):
             def _on_step(self) -> bool:
                 step = int(model.num_timesteps)
-                session.record(step, self.locals["rewards"], self.locals["dones"], self.locals["infos"])
+                rewards = scaled.get_original_reward() if scaled is not None else self.locals["rewards"]
+                session.record(step, rewards, self.locals["dones"], self.locals["infos"])
                 session.show_progress(getattr(model, "exploration_rate", None))
                 session.validate_if_due(step, save_policy)
                 session.checkpoint_if_due(step, save_checkpoint)
                 if session.out_of_time() or (opts.stop_after is not None and step >= opts.stop_after):
-                    model._on_step()  # SB3 skips it for the step a callback stops at: keep target sync and ε in step
+                    if hasattr(model, "_on_step"):  # off-policy: SB3 skips it for the step a callback stops at (target, ε)
+                        model._on_step()
                     return False
                 return True
 
