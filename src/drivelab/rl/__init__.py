@@ -1,10 +1,10 @@
 """Deep reinforcement learning on drivelab's environments (the source paper's §5–6).
 
 - :mod:`~drivelab.rl.agents`: the agents by name (``qlearning``, ``dqn-waypoints``, ``dqn-flatten``,
-  ``dqn-cnn``, ``dqn-pre-cnn``, ``sac``) and one hyper-parameter dataclass per algorithm;
+  ``dqn-cnn``, ``dqn-pre-cnn``, ``dqn-avoid``, ``ppo-teacher``, ``sac``) and one hyper-parameter dataclass per algorithm;
 - :mod:`~drivelab.rl.qlearning`: tabular Q-learning on a discretised (d, φ, v) state;
 - :mod:`~drivelab.rl.networks`: Stable-Baselines3 feature extractors (the paper's CNN, a cloned PilotNet's trunk, vectors);
-- :mod:`~drivelab.rl.dqn`: DQN/Double DQN and SAC built on Stable-Baselines3, with a sized, checked replay buffer;
+- :mod:`~drivelab.rl.dqn`: DQN/Double DQN, SAC and PPO built on Stable-Baselines3, with a sized, checked replay buffer;
 - :mod:`~drivelab.rl.envs`: environment factories (vectorised; the ``pretrained`` observation);
 - :mod:`~drivelab.rl.foreign`: gymnasium envs other than LaneFollow-v0 (CarRacing) and ``drivelab rl score``;
 - :mod:`~drivelab.rl.runfolder`: the run folder: layout, run.json, policies saved and loaded (safetensors + JSON);
