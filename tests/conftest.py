@@ -6,8 +6,6 @@ import pytest
 # tests run on 2 cores beside other work; keep OpenCV from oversubscribing them
 cv2.setNumThreads(1)
 os.environ.setdefault("TQDM_DISABLE", "1")
-# Ray clusters in the tests (a local instance, cluster_utils' nodes) talk over loopback only, never the machine's address
-os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 @pytest.fixture(scope="session")
@@ -29,3 +27,16 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory):
     )
     assert main(["train", str(root / "data"), "--out", str(root / "model"), "--epochs", "1", "--workers", "0"]) == 0
     return root / "model"
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    """A local Ray instance of 2 CPUs for a test module, started as drivelab starts one (on loopback)."""
+    ray = pytest.importorskip("ray")
+    from drivelab._ray import init_ray
+
+    if ray.is_initialized():
+        ray.shutdown()
+    init_ray(None, 2)
+    yield ray
+    ray.shutdown()

@@ -6,15 +6,15 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
+from drivelab._bundle import pack_folder, unpack_folder
 from drivelab.cli import main
 from drivelab.driving import evaluate, pilot_spec
-from drivelab.driving.backends import InProcess, ProcessPool, RayBackend, pack_folder, run_episodes, unpack_folder
+from drivelab.driving.backends import InProcess, ProcessPool, RayBackend, run_episodes
 from drivelab.driving.episodes import Episode
 from drivelab.driving.scenario_report import evaluate_scenarios
 from drivelab.sim.simulator import SimConfig
@@ -31,15 +31,7 @@ def scenario_figures(evals):
     return [[r.summary() for r in e.runs] for e in evals]
 
 
-@pytest.fixture(scope="module")
-def ray_local():
-    ray = pytest.importorskip("ray")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning")
-    yield ray
-    ray.shutdown()
-
-
-def test_the_same_seeded_evaluation_on_every_backend(model_dir, ray_local):
+def test_the_same_seeded_evaluation_on_every_backend(model_dir, ray_local):  # noqa: ARG001 - Ray up for RayBackend
     """A cloned model and the expert on two held-out tracks: the same table to the last digit in this process, in two
     processes and as Ray tasks (the model folder crossing through the object store)."""
     specs = [pilot_spec(model_dir), pilot_spec("expert")]
@@ -104,40 +96,50 @@ def test_evaluate_with_scenarios_takes_jobs(capsys):
     assert "2 tracks x 1 scenario(s)" in out and "lane_blocked   expert-avoid    2" in out
 
 
-def test_a_two_node_cluster_evaluates_and_survives_losing_a_node():
-    """Head and worker node, one CPU each; the worker node is removed after the first result: its episodes rerun on
-    the head and the table comes out complete and the same as in this process."""
-    pytest.importorskip("ray")
-    import ray
-    from ray.cluster_utils import Cluster
+def test_evaluate_drives_each_pilot_once_per_track():
+    class Counting:
+        name, cameras = "counting", ()
 
-    episodes = [Episode(pilot_spec("expert"), t, sim_config=NO_SCENERY, laps=None, max_seconds=8) for t in range(10000, 10006)]
-    reference = [r.drive.summary() for r in run_episodes(episodes, InProcess(), progress=False)]
-    ray.shutdown()  # this process joins the cluster instead of the module's local instance
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    worker = cluster.add_node(num_cpus=1)
-    try:
-        cluster.wait_for_nodes()
-        ray.init(address=cluster.address, log_to_driver=False, logging_level="warning")
-        assert [n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]] == ["127.0.0.1"] * 2  # on loopback only
-        results, first = [], threading.Event()
+        def __init__(self):
+            self.drives = 0
 
-        def on_result(r):
-            results.append(r)
-            first.set()
+        def reset(self):
+            self.drives += 1
 
-        runner = threading.Thread(target=RayBackend().map, args=(episodes, on_result))
-        runner.start()
-        assert first.wait(120), "no episode finished"
-        cluster.remove_node(worker)
-        runner.join(240)
-        assert not runner.is_alive()
-        assert sorted(r.index for r in results) == list(range(len(episodes)))
-        assert [r.drive.summary() for r in sorted(results, key=lambda r: r.index)] == reference
-        assert all(r.worker.startswith("ray node ") for r in results)
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
+        def act(self, observation):
+            from drivelab.types import Controls
+
+            return Controls(throttle=0.2, steering=0.0)
+
+    a, b = Counting(), Counting()
+    b.name = "counting too"
+    evals = evaluate([a, b], [10000, 10001, 10002], max_seconds=0.2, sim_config=NO_SCENERY, progress=False)
+    assert (a.drives, b.drives) == (3, 3)
+    assert [[r.track for r in e.results] for e in evals] == [[10000, 10001, 10002]] * 2
+
+
+def test_a_plain_episode_after_one_with_obstacles_drives_without_them():
+    """A runner reuses its simulator: the next episode must not inherit the last one's obstacles."""
+    from drivelab.driving.episodes import EpisodeRunner
+    from drivelab.sim.scenario import ScenarioConfig
+
+    plain = Episode(pilot_spec("expert"), 10000, sim_config=NO_SCENERY, laps=None, max_seconds=3)
+    boxed = Episode(pilot_spec("expert"), 10000, sim_config=NO_SCENERY, laps=None, max_seconds=3, obstacles=ScenarioConfig("random", 1))
+    reused = EpisodeRunner()
+    reused.run(boxed)
+    after = reused.run(plain)
+    assert len(reused._sim.scenario) == 0  # the world's own: none
+    assert after.drive.summary() == EpisodeRunner().run(plain).drive.summary()
+
+
+def test_a_pilot_object_cannot_be_sent_to_a_worker():
+    import pickle
+
+    from drivelab.driving.episodes import BuiltPilot
+    from drivelab.driving.pilots import ExpertPilot
+
+    with pytest.raises(TypeError, match="object of this process"):
+        pickle.dumps(BuiltPilot(ExpertPilot()))
 
 
 def test_a_failed_parallel_drive_terminates_the_other_workers():

@@ -69,8 +69,6 @@ def backend_from_args(args: argparse.Namespace) -> Backend:
     """The episode backend of :func:`add_backend_args`' flags."""
     from drivelab.driving.backends import backend_for
 
-    if args.jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     return backend_for(args.jobs, args.ray)
 
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drivelab._ray import RAY_HINT
 from drivelab.cli.common import track_range
 from drivelab.rl.options import DEFAULT_EVAL_EVERY, DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
-
-RAY_HINT = "pip install -e '.[ray]'"  # drivelab.rl.sweep.RAY_HINT; the parser does not import the sweep (it starts fast)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -18,20 +18,17 @@ tasks are cancelled.
 
 from __future__ import annotations
 
-import hashlib
-import io
+import atexit
 import os
 import signal
-import tarfile
-import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, fields, replace
-from pathlib import Path
 from typing import Any, Protocol
 
+from drivelab._ray import import_ray, init_ray
 from drivelab.driving.episodes import Episode, EpisodeResult, EpisodeRunner, track_major
+from drivelab.driving.shipping import ship_folders
 
 
 class Backend(Protocol):
@@ -77,7 +74,7 @@ def backend_for(jobs: int = 1, ray: str | bool | None = None) -> Backend:
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
     if ray:
-        return RayBackend(address=ray if isinstance(ray, str) else None, num_cpus=jobs if jobs > 1 else None)
+        return RayBackend(address=ray if isinstance(ray, str) else None)
     return ProcessPool(jobs) if jobs > 1 else InProcess()
 
 
@@ -95,8 +92,11 @@ class InProcess:
         self.in_order = in_order
 
     def map(self, episodes: Sequence[Episode], on_result: Callable[[EpisodeResult], None]) -> None:
-        for i in range(len(episodes)) if self.in_order else track_major(episodes):
-            on_result(self.runner.run(episodes[i], i))
+        try:
+            for i in range(len(episodes)) if self.in_order else track_major(episodes):
+                on_result(self.runner.run(episodes[i], i))
+        finally:
+            self.runner.close()  # its scratch folder (the results have been handed on); pilots and simulator stay
 
 
 # --- local worker processes --------------------------------------------------------------------
@@ -105,18 +105,21 @@ _worker_runner: EpisodeRunner | None = None
 
 
 def _init_worker(caller_pid: int) -> None:
-    import cv2
-
-    cv2.setNumThreads(1)  # one process per core
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a core dependency
-        pass
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the caller stops the pool
+    _one_thread_each()
     global _worker_runner
     _worker_runner = EpisodeRunner()
+    atexit.register(_worker_runner.close)
     _exit_with(caller_pid)
+
+
+def _one_thread_each() -> None:
+    """A worker beside others: one OpenCV and one torch thread each, not one per core each."""
+    import cv2
+    import torch
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
 
 
 def _exit_with(caller_pid: int, every_s: float = 0.5) -> None:
@@ -164,8 +167,13 @@ class ProcessPool:
                 pending = {pool.submit(_run_in_worker, episodes[i], i) for i in track_major(episodes)}
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        on_result(f.result())
+                    # the finished ones first, in order, then a failure: a drive that failed beside them loses them nothing
+                    ok = sorted((f.result() for f in done if f.exception() is None), key=lambda r: r.index)
+                    for r in ok:
+                        on_result(r)
+                    failed = [f for f in done if f.exception() is not None]
+                    if failed:
+                        failed[0].result()
         except BaseException:
             # Ctrl-C, SIGTERM or a failed drive: stop the other drives now, or the workers would go on driving their
             # queued episodes for minutes after this call has returned
@@ -206,112 +214,20 @@ def sigterm_as_exit() -> Iterator[None]:
 # --- Ray -------------------------------------------------------------------------------------------
 
 
-def pack_folder(folder: str | os.PathLike[str]) -> bytes:
-    """A folder as an uncompressed tar, byte for byte the same for the same files (sorted, no times or owners)."""
-    root = Path(folder)
-    buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w") as tar:
-        for path in sorted(p for p in root.rglob("*") if p.is_file() and ".drivelab_cache" not in p.parts):
-            info = tarfile.TarInfo(path.relative_to(root).as_posix())
-            info.size = path.stat().st_size
-            info.mode = 0o644
-            with open(path, "rb") as f:
-                tar.addfile(info, f)
-    return buf.getvalue()
-
-
-def unpack_folder(blob: bytes, digest: str, root: str | os.PathLike[str] | None = None) -> Path:
-    """``blob`` (of :func:`pack_folder`) unpacked once per machine under ``root/digest`` (atomically: a folder under
-    its final name is complete). Members are extracted with tarfile's ``data`` filter: no links out, no absolute paths."""
-    base = Path(root) if root is not None else Path(tempfile.gettempdir()) / "drivelab-shipped"
-    final = base / digest
-    if final.is_dir():
-        return final
-    base.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{digest[:12]}-", dir=base))
-    with tarfile.open(fileobj=io.BytesIO(blob), mode="r") as tar:
-        tar.extractall(tmp, filter="data")
-    try:
-        os.rename(tmp, final)
-    except OSError:  # another worker on this machine got there first
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
-    return final
-
-
-@dataclass(frozen=True)
-class Shipped:
-    """A recipe whose folder (its ``path`` field) travels through Ray's object store: unpacked where it is built."""
-
-    recipe: Any
-    digest: str
-    blob: Any  #: a Ray ObjectRef of the packed folder
-
-    @property
-    def cache_key(self) -> tuple[str, Any]:
-        return self.digest, replace(self.recipe, path=None)
-
-    @property
-    def label(self) -> str:
-        return self.recipe.label
-
-    @property
-    def options(self) -> Any:
-        return getattr(self.recipe, "options", None)
-
-    def build(self) -> Any:
-        import ray
-
-        path = unpack_folder(ray.get(self.blob), self.digest)
-        return replace(self.recipe, path=str(path)).build()
-
-
-def _has_folder(recipe: object) -> bool:
-    try:
-        return any(f.name == "path" for f in fields(recipe)) and getattr(recipe, "path", None) is not None  # type: ignore[arg-type]
-    except TypeError:  # not a dataclass
-        return False
-
-
-def ship_folders(episodes: Sequence[Episode], put: Callable[[bytes], Any]) -> list[Episode]:
-    """The episodes with each folder recipe (pilot, estimator) replaced by a :class:`Shipped` one; each folder is packed
-    and put once."""
-    shipped: dict[tuple[str, Any], Shipped] = {}
-
-    def ship(recipe: Any) -> Any:
-        if not _has_folder(recipe):
-            return recipe
-        key = (os.path.abspath(recipe.path), recipe)
-        if key not in shipped:
-            blob = pack_folder(recipe.path)
-            shipped[key] = Shipped(recipe, hashlib.sha256(blob).hexdigest(), put(blob))
-        return shipped[key]
-
-    return [replace(e, pilot=ship(e.pilot), estimator=ship(e.estimator)) for e in episodes]
-
-
 _ray_runner: EpisodeRunner | None = None
 
 
 def _run_on_ray(episode: Episode, index: int) -> EpisodeResult:
     global _ray_runner
     if _ray_runner is None:
-        _init_worker_threads()
+        _one_thread_each()
         _ray_runner = EpisodeRunner(portable=True)
+        atexit.register(_ray_runner.close)
     import ray
 
     result = _ray_runner.run(episode, index)
     result.worker = f"ray node {ray.get_runtime_context().get_node_id()[:12]}:{os.getpid()}"
     return result
-
-
-def _init_worker_threads() -> None:
-    import cv2
-    import torch
-
-    cv2.setNumThreads(1)
-    torch.set_num_threads(1)
 
 
 class RayBackend:
@@ -333,7 +249,8 @@ class RayBackend:
         try:
             with sigterm_as_exit():
                 shipped = ship_folders(episodes, ray.put)
-                pending = {task.remote(shipped[i], i): i for i in track_major(shipped)}
+                for i in track_major(shipped):  # one at a time: an interruption here cancels what was submitted
+                    pending[task.remote(shipped[i], i)] = i
                 while pending:
                     done, _ = ray.wait(list(pending), num_returns=1)
                     for ref in done:
@@ -346,31 +263,3 @@ class RayBackend:
         finally:
             if started:
                 ray.shutdown()
-
-
-#: Ray's single-machine mode: its nodes talk over 127.0.0.1, not the machine's network address (read when ray is imported)
-RAY_LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
-
-
-def import_ray(local: bool = False) -> Any:
-    """Ray, or a clear error without the extra. ``local``: a first import for a local instance keeps it on loopback."""
-    import sys
-
-    if local and "ray" not in sys.modules:
-        os.environ.setdefault(RAY_LOOPBACK_ENV, "0")
-    try:
-        import ray
-    except ImportError as e:
-        raise ImportError("--ray needs Ray: pip install -e '.[ray]'") from e
-    return ray
-
-
-def init_ray(address: str | None, num_cpus: int | None = None) -> None:
-    """Join the cluster at ``address``, or start a local instance (quiet: no dashboard, workers' logs not echoed)."""
-    ray = import_ray(local=not address)
-    kwargs: dict[str, Any] = {"logging_level": "warning", "log_to_driver": False, "configure_logging": True}
-    if address:
-        ray.init(address=address, **kwargs)
-    else:
-        # "local": a new instance of this process's own, never a cluster someone else started on this machine
-        ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, **kwargs)

@@ -44,11 +44,14 @@ class BuiltPilot:
 
     def __init__(self, pilot: Pilot) -> None:
         self.pilot = pilot
-        self.cache_key = ("object", id(pilot))
+        self.cache_key = ("object", id(pilot))  # alive as long as this recipe, which holds it
         self.label = pilot.name
 
     def build(self) -> Pilot:
         return self.pilot
+
+    def __reduce__(self) -> Any:
+        raise TypeError(f"pilot {self.label!r} is an object of this process: drive it in-process, or give its folder's recipe")
 
 
 class EstimatorRecipe(Protocol):
@@ -59,11 +62,16 @@ class EstimatorRecipe(Protocol):
 
 @dataclass(frozen=True)
 class EpisodeContext:
-    """Where an episode runs: a scratch folder of its own, and whether outputs must travel (a Ray worker's do)."""
+    """Where an episode runs: a scratch folder of its own (made when a part first asks for it), and whether outputs must
+    travel (a Ray worker's do)."""
 
     index: int
-    workdir: Path
     portable: bool
+    scratch: Callable[[], Path] = field(repr=False, compare=False)  #: the runner's scratch folder, made on first use
+
+    @property
+    def workdir(self) -> Path:
+        return self.scratch() / f"episode_{self.index:06d}"
 
 
 class PartRecipe(Protocol):
@@ -135,6 +143,7 @@ class EpisodeRunner:
     def __init__(self, scratch: str | os.PathLike[str] | None = None, portable: bool = False) -> None:
         self.scratch = Path(scratch) if scratch is not None else None
         self.portable = portable
+        self._made_scratch = False
         self._sim: Simulator | None = None
         self._sim_key: tuple[int, SimConfig | None, int] | None = None
         self._pilots: dict[Any, Pilot] = {}
@@ -150,6 +159,8 @@ class EpisodeRunner:
         if not getattr(recipe, "kept", True):  # cheap to build and one per episode (a seeded expert): not kept
             return recipe.build()
         key = pilot_key(recipe)
+        if key is None:
+            return recipe.build()
         if key not in self._pilots:
             self._pilots[key] = recipe.build()
         return self._pilots[key]
@@ -157,6 +168,8 @@ class EpisodeRunner:
     def estimator(self, recipe: EstimatorRecipe) -> ObstacleEstimator:
         """The warning's estimator of ``recipe``, built once (the warning resets it at the start of every drive)."""
         key = ("estimator", pilot_key(recipe))
+        if key[1] is None:
+            return recipe.build()
         if key not in self._estimators:
             self._estimators[key] = recipe.build()
         return self._estimators[key]
@@ -166,7 +179,7 @@ class EpisodeRunner:
         sim = self.simulator(episode.track, episode.sim_config, episode.geometry)
         pilot = self.pilot(episode.pilot)
         pilot.name = episode.label
-        context = EpisodeContext(index, self._workdir(index), self.portable)
+        context = EpisodeContext(index, self.portable, self._scratch_dir)
         parts = [r.build(context) for r in episode.parts]
         scenario_run = None
         if episode.scenario is None:
@@ -178,7 +191,8 @@ class EpisodeRunner:
                 parts=parts,
                 intervention=episode.rule,
                 progress=progress,
-                scenario=episode.obstacles,
+                # no obstacles given: the world's own (a reused simulator keeps the last episode's otherwise)
+                scenario=episode.obstacles if episode.obstacles is not None else sim.config.scenario,
             )
         else:
             estimator = self.estimator(episode.estimator) if episode.estimator is not None else None
@@ -197,16 +211,26 @@ class EpisodeRunner:
         outputs = tuple(r.collect(p, context) for r, p in zip(episode.parts, parts, strict=True))
         return EpisodeResult(index, result, scenario_run, outputs, time.perf_counter() - wall, f"{os.uname().nodename}:{os.getpid()}")
 
-    def _workdir(self, index: int) -> Path:
+    def _scratch_dir(self) -> Path:
         if self.scratch is None:
             import tempfile
 
             self.scratch = Path(tempfile.mkdtemp(prefix="drivelab-episodes-"))
-        return self.scratch / f"episode_{index:06d}"
+            self._made_scratch = True
+        return self.scratch
+
+    def close(self) -> None:
+        """Remove the scratch folder this runner made (a caller's stays)."""
+        if self._made_scratch and self.scratch is not None:
+            import shutil
+
+            shutil.rmtree(self.scratch, ignore_errors=True)
+            self.scratch, self._made_scratch = None, False
 
 
 def pilot_key(recipe: PilotRecipe) -> Any:
-    """What identifies a built pilot: the recipe itself where it is hashable (a frozen dataclass), else its identity."""
+    """What identifies a built pilot: its ``cache_key``, or the recipe itself where it is hashable (a frozen dataclass);
+    None: not to be kept (an unhashable recipe has no identity that outlives it)."""
     key = getattr(recipe, "cache_key", None)
     if key is not None:
         return key
@@ -214,7 +238,7 @@ def pilot_key(recipe: PilotRecipe) -> Any:
         hash(recipe)
         return recipe
     except TypeError:
-        return id(recipe)
+        return None
 
 
 def track_major(episodes: Sequence[Episode]) -> list[int]:
@@ -224,6 +248,3 @@ def track_major(episodes: Sequence[Episode]) -> list[int]:
     for i, e in enumerate(episodes):
         first.setdefault((e.track, e.sim_config), i)
     return sorted(range(len(episodes)), key=lambda i: (first[(episodes[i].track, episodes[i].sim_config)], i))
-
-
-OnResult = Callable[[EpisodeResult], None]

@@ -61,8 +61,6 @@ def evaluate(
         Episode(r, t, n, sim_config, laps=laps, max_seconds=max_seconds, rule=rule)
         for t in tracks
         for r, n in zip(recipes, names, strict=True)
-        for t in tracks
-        for r, n in zip(recipes, names, strict=True)
     ]
     done = run_episodes(episodes, backend, progress=progress, desc="evaluating")
     k = len(specs)

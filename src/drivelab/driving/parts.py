@@ -266,7 +266,7 @@ class RecordingRecipe:
         if self.out is not None:
             return Recorded(rec.rows)
         if context.portable:
-            from drivelab.driving.backends import pack_folder
+            from drivelab._bundle import pack_folder
 
             packed = pack_folder(rec.out)
             shutil.rmtree(rec.out, ignore_errors=True)

@@ -116,6 +116,9 @@ class PilotKind:
     description: str
     recognizes: Callable[[Path], bool]
     load: Callable[[Path, PilotOptions], Pilot]
+    #: what to ship of a folder to another machine (:mod:`drivelab.driving.shipping`): the folder to pack — it may hold
+    #: the pilot's (an RL run for its ``best/``) — and file names to leave out; None: the folder itself, whole
+    bundle: Callable[[Path], tuple[Path, tuple[str, ...]]] | None = None
 
 
 _KINDS: dict[str, PilotKind] = {}

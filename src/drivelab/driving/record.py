@@ -20,8 +20,9 @@ from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 
+from drivelab._bundle import unpack_folder
 from drivelab.data.merge import append_recording
-from drivelab.driving.backends import Backend, InProcess, run_episodes, unpack_folder
+from drivelab.driving.backends import Backend, InProcess, run_episodes
 from drivelab.driving.episodes import Episode, EpisodeResult
 from drivelab.driving.parts import Recorded, RecordingRecipe
 from drivelab.driving.pilots import ExpertSpec

@@ -179,9 +179,16 @@ def recognizes(path: Path) -> bool:
     return is_run_dir(run_and_checkpoint(path)[0])
 
 
+def bundle(path: Path) -> tuple[Path, tuple[str, ...]]:
+    """What a worker elsewhere needs to drive ``path``: the whole run (its run.json with the checkpoint), without the
+    replay buffer and the optimizer moments, which only training reads."""
+    return run_and_checkpoint(path)[0], ("replay.npz", "optimizers.safetensors")
+
+
 PILOT_KIND = PilotKind(
     name="rl",
     description="an RL run folder from drivelab rl train (its best checkpoint; RUN/checkpoint: the last)",
     recognizes=recognizes,
     load=load,
+    bundle=bundle,
 )

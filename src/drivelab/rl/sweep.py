@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from drivelab._io import atomic_write_text
+from drivelab._ray import RAY_HINT, import_ray, init_ray, local_cpus
 from drivelab.errors import ConfigError, IncompatibleModelError
 from drivelab.rl.agents import agent_spec, check_positive_int, hyper_value
 from drivelab.rl.learning_curve import episode_rows, read_curve, validation_rows
@@ -56,7 +57,6 @@ SWEEP_VERSION = 1
 RECORD_DIR = "trials"  #: in a sweep folder: one JSON record per finished trial
 RUNS_DIR = "runs"  #: in a sweep folder: one run folder per trial
 TUNE_DIR = "tune"  #: in a sweep folder: Tune's records, one session_N per call
-RAY_HINT = "pip install -e '.[ray]'"
 
 #: the figures of a trial that the table gives as mean ± std over seeds: (key, heading)
 FIGURES: tuple[tuple[str, str], ...] = (
@@ -321,35 +321,23 @@ def _tune_trial(config: dict[str, Any], options: dict[str, TrainOptions]) -> Non
 # the driver
 
 
-def _import_ray() -> Any:
+def _import_ray(local: bool = False) -> Any:
     try:
-        import ray
+        ray = import_ray(local)
         from ray import tune  # noqa: F401
     except ImportError as e:
         raise ConfigError(f"drivelab rl sweep runs its trials on Ray Tune, which is not installed ({e}): {RAY_HINT}") from None
     return ray
 
 
-def local_cpus() -> int:
-    """The CPUs this process may run on (the local Ray instance's default)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
 @contextmanager
 def _ray_session(opts: SweepOptions) -> Iterator[Any]:
     """Ray, started locally (``num_cpus`` CPUs) or joined (``ray_address``); an instance already running in this process
     (tests) is used as it is. Only an instance started here is shut down at the end."""
-    ray = _import_ray()
+    ray = _import_ray(local=opts.ray_address is None)
     started = False
-    if not ray.is_initialized():
-        quiet: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING, "include_dashboard": False}
-        if opts.ray_address is None:
-            ray.init(address="local", num_cpus=opts.num_cpus or local_cpus(), **quiet)
-        else:
-            ray.init(address=opts.ray_address, **quiet)
+    if not ray.is_initialized():  # a local instance on loopback only, or the cluster joined (drivelab._ray)
+        init_ray(opts.ray_address, opts.num_cpus or local_cpus())
         started = True
     try:
         cpus = float(ray.cluster_resources().get("CPU", 0))
