@@ -5,33 +5,25 @@ A camera frame is assembled from precomputed pieces, never a per-pixel Python lo
   ``cv2.warpPerspective`` per band of rows; farther bands read coarser mip levels so that
   distant grass does not shimmer), faded into haze towards the horizon;
 - sky: a remap of the 360° panorama, shifted by the car's yaw;
-- upright objects: shaded boxes and sprites drawn far to near (painter's algorithm).
+- upright objects: shaded boxes and sprites drawn far to near (painter's algorithm), all of a
+  frame's at once (:mod:`drivelab.sim.draw`); a scenario's obstacles darken the ground under
+  them first when the world has shadows (the static world's are in its texture).
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from drivelab.sim.camera import Camera
-from drivelab.sim.objects import KIND_NAMES, OBJECT_KINDS
+from drivelab.sim.draw import ObjectPainter
+from drivelab.sim.scene import SHAPE_OF_KIND, SceneMesh
+from drivelab.sim.shadows import darken_topdown, object_shadow
 from drivelab.sim.world import World, WorldObjects
 
-_SHAPE_OF_KIND = [OBJECT_KINDS[k].shape for k in KIND_NAMES]  # kind index -> shape
-_SPRITES = ("tree", "pole", "cone")  # drawn as upright sprites; the rest ("car", "box") as shaded boxes
-
-
-class _Projected(NamedTuple):
-    """One frame's projection of a mesh's visible objects (vertex and face indices relative to the selection)."""
-
-    uv16: list  #: pixel coordinates x16, per selected vertex
-    depth: list  #: camera-frame depth (m), per selected vertex
-    pts: np.ndarray  #: uv16 as int32 (what cv2 wants)
-    face_visible: list  #: per selected face: seen from the camera
-    first: dict[int, tuple[int, int]]  #: object index -> (its first selected vertex, its first selected face)
+__all__ = ["CameraRenderer", "SceneMesh", "TopDownRenderer", "track_minimap"]
 
 
 def _affine(x: float, y: float, yaw: float) -> np.ndarray:
@@ -102,10 +94,8 @@ class CameraRenderer:
             res = world.m_per_px * 2**lv
             self._tex_from_world.append(np.array([[1 / res, 0, -x0 / res], [0, -1 / res, y_top / res], [0, 0, 1]]))
         self._grass = tuple(int(c) for c in world.textures[-1].reshape(-1, 3).mean(axis=0))
-        self._tan_half_hfov = (w / 2) / camera.focal_px
-        self._fog_start = 0.3 * cfg.max_view_m
-        self._hazed: dict[tuple[int, int], list] = {}
         self.mesh = mesh if mesh is not None else SceneMesh(world.objects, world.sun_dir)
+        self.painter = ObjectPainter(camera, self.fog, fog_start, cfg.max_view_m, cfg.object_view_m)
 
     def render(self, x: float, y: float, yaw: float, out: np.ndarray | None = None, dynamic: SceneMesh | None = None) -> np.ndarray:
         """The frame with the car at (x, y, yaw); ``dynamic``: a scenario's obstacles, drawn with the static objects."""
@@ -129,229 +119,15 @@ class CameraRenderer:
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=self._grass,
             )
+        if dynamic is not None and dynamic.count and world.config.shadows:  # the static world's are in the texture
+            self.painter.shadows(img, x, y, yaw, dynamic, self.ground_start)
         if self.fog_end > self.ground_start:
             band = img[self.ground_start : self.fog_end]
             band[:] = ((band * self._fog_keep + self._fog_add) >> 8).astype(np.uint8)
         meshes = [m for m in (self.mesh, dynamic) if m is not None and m.count]
         if meshes:
-            self._draw_objects(img, x, y, yaw, meshes)
+            self.painter.draw(img, x, y, yaw, meshes)
         return img
-
-    # --- upright objects ---------------------------------------------------------------------
-    def _draw_objects(self, img: np.ndarray, x: float, y: float, yaw: float, meshes: list[SceneMesh]) -> None:
-        cam = self.camera
-        c, s = math.cos(yaw), math.sin(yaw)
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        r_cam_from_world = (rot @ cam.R_car_from_cam).T
-        cam_world = np.array([x, y, 0.0]) + rot @ cam.position_car
-        # visible objects of every mesh, drawn far to near together (painter's algorithm)
-        items: list[tuple[float, int, int]] = []
-        for m, mesh in enumerate(meshes):
-            pa = (mesh.anchor_xyz - cam_world) @ r_cam_from_world.T
-            obj_depth, lateral = pa[:, 2], pa[:, 0]
-            # cull: in front, within range, inside the horizontal field of view (with the object's reach)
-            vis = (obj_depth > 0.5) & (obj_depth < self.world.config.object_view_m)
-            vis &= np.abs(lateral) < obj_depth * self._tan_half_hfov + mesh.reach
-            idx = np.nonzero(vis)[0]
-            items += zip(obj_depth[idx].tolist(), [m] * len(idx), idx.tolist(), strict=False)
-        if not items:
-            return
-        items.sort(key=lambda t: -t[0])
-        projected: list[_Projected | None] = []
-        for m, mesh in enumerate(meshes):
-            mine = [(d, i) for d, mm, i in items if mm == m]
-            if not mine:
-                projected.append(None)
-                continue
-            # project only the visible objects' vertices; faces likewise
-            sel = [i for _, i in mine]
-            vsel = np.concatenate([mesh.vert_idx[i] for i in sel])
-            fsel = np.concatenate([mesh.face_idx[i] for i in sel])
-            p = (mesh.verts[vsel] - cam_world) @ r_cam_from_world.T
-            depth = p[:, 2]
-            k = cam.K
-            # fixed-point pixels (x16); near-plane objects are skipped, so no clipping is needed
-            uv16 = p[:, :2] / np.maximum(depth, 1e-3)[:, None] * (k[0, 0] * 16, k[1, 1] * 16) + (k[0, 2] * 16, k[1, 2] * 16)
-            face_vis = (mesh.face_normal[fsel] @ cam_world > mesh.face_offset[fsel]).tolist()
-            uvl, dl, pts = uv16.tolist(), depth.tolist(), uv16.astype(np.int32)
-            first: dict[int, tuple[int, int]] = {}
-            v0 = f0 = 0
-            for i in sel:
-                first[i] = (v0, f0)
-                v0 += mesh.n_verts[i]
-                f0 += mesh.n_faces[i]
-            projected.append(_Projected(uvl, dl, pts, face_vis, first))
-        for od, m, i in items:
-            self._draw_one(img, meshes[m], projected[m], i, od, cache=meshes[m] is self.mesh)  # type: ignore[arg-type]
-
-    def _draw_one(self, img: np.ndarray, mesh: SceneMesh, proj: _Projected, i: int, od: float, cache: bool) -> None:
-        uvl, dl, pts, face_vis = proj.uv16, proj.depth, proj.pts, proj.face_visible
-        v0, f0 = proj.first[i]
-        nv, nf = mesh.n_verts[i], mesh.n_faces[i]
-        if min(dl[v0 : v0 + nv]) < 0.3:  # a vertex behind the near plane: skip the object
-            return
-        shape = mesh.shape[i]
-        near = od < 30.0  # far objects are small: fewer details, no antialiasing
-        aa = cv2.LINE_AA if near else cv2.LINE_8
-        fog_start = self._fog_start
-        if od > fog_start:  # this object's face colours, hazed with distance (16 levels, cached for the static world)
-            level = min(int((od - fog_start) / (self.world.config.max_view_m - fog_start) * 16), 16)
-            colors = self._hazed.get((i, level)) if cache else None
-            if colors is None:
-                a = (level / 16) ** 1.3
-                colors = (mesh.face_color[mesh.face_range[i][0] : mesh.face_range[i][1]] * (1 - a) + self.fog * a).astype(np.int32).tolist()
-                if cache:
-                    self._hazed[(i, level)] = colors
-        else:
-            colors = mesh.colors[i]
-        focal = self.camera.focal_px
-        if shape in _SPRITES:
-            (bu, bv), (tu, tv) = uvl[v0], uvl[v0 + 1]
-            hp = focal * mesh.half_width[i] / dl[v0] * 16
-            if shape == "cone":
-                tri = np.array([[bu - hp, bv], [bu + hp, bv], [tu, tv]], np.int32)
-                cv2.fillConvexPoly(img, tri, colors[0], aa, shift=4)
-                band = np.array(
-                    [
-                        [bu - 0.65 * hp, bv + (tv - bv) * 0.35],
-                        [bu + 0.65 * hp, bv + (tv - bv) * 0.35],
-                        [bu + 0.45 * hp, bv + (tv - bv) * 0.55],
-                        [bu - 0.45 * hp, bv + (tv - bv) * 0.55],
-                    ],
-                    np.int32,
-                )
-                cv2.fillConvexPoly(img, band, colors[1], aa, shift=4)
-                return
-            quad = np.array([[bu - hp, bv], [bu + hp, bv], [tu + hp, tv], [tu - hp, tv]], np.int32)
-            cv2.fillConvexPoly(img, quad, colors[0], aa, shift=4)
-            if shape == "tree":
-                rad = focal * mesh.radius[i] / dl[v0 + 1] * 16
-                cv2.circle(img, (int(tu), int(tv)), max(int(rad), 1), colors[1], -1, aa, shift=4)
-                if near:
-                    cv2.circle(img, (int(tu - 0.2 * rad), int(tv - 0.25 * rad)), max(int(rad * 0.62), 1), colors[2], -1, aa, shift=4)
-            else:  # pole: arm over the road and the lamp head
-                d2 = dl[v0 + 2]
-                tip = (int(uvl[v0 + 2][0]), int(uvl[v0 + 2][1]))
-                if near:
-                    cv2.line(img, (int(tu), int(tv)), tip, colors[0], max(int(focal * 0.12 / d2), 1), aa, shift=4)
-                cv2.circle(img, tip, max(int(focal * 0.18 / d2 * 16), 8), colors[1], -1, aa, shift=4)
-            return
-        local = mesh.face_local[i]
-        # far cars: the body box alone (faces 5..9), without wheels and cabin
-        for f in range(nf) if near or nf == 5 else range(5, 10):
-            if face_vis[f0 + f]:
-                cv2.fillConvexPoly(img, pts[v0 + local[f]], colors[f], aa, shift=4)
-
-
-class SceneMesh:
-    """World-static geometry of all upright objects, flattened for vectorised projection.
-
-    Box-shaped objects (cars, walls, boxes) are lists of quads with fixed normals and
-    sun-shaded colours; trees, lamps and cones are sprites anchored at a few vertices.
-    """
-
-    def __init__(self, objects: WorldObjects, sun_dir: np.ndarray) -> None:
-        o = objects
-        self.count = len(o)
-        verts: list[np.ndarray] = []
-        faces: list[list[int]] = []
-        face_obj: list[int] = []
-        normals: list[np.ndarray] = []
-        centers: list[np.ndarray] = []
-        fcolors: list[np.ndarray] = []
-        self.vert_start = np.zeros(len(o), np.int64)
-        self.face_range: list[tuple[int, int]] = []
-        self.half_width = np.zeros(len(o))
-        self.radius = np.zeros(len(o))
-        self.shape = [_SHAPE_OF_KIND[k] for k in o.kind.tolist()]
-        sun = sun_dir
-
-        def shade(color: np.ndarray, n: np.ndarray) -> np.ndarray:
-            return np.minimum(color * (0.55 + 0.45 * max(float(n @ sun), 0.0)), 255)
-
-        def box(i: int, xy: np.ndarray, yaw: float, hl: float, hw: float, z0: float, z1: float, color: np.ndarray) -> None:
-            c, s = math.cos(yaw), math.sin(yaw)
-            ex, ey = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
-            ctr = np.array([xy[0], xy[1], 0.0])
-            base = len(verts)
-            for z in (z0, z1):
-                for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
-                    verts.append(ctr + ex * sx * hl + ey * sy * hw + (0, 0, z))
-            zc = (z0 + z1) / 2
-            for quad, n, fc in (
-                ((0, 1, 5, 4), ex, ctr + ex * hl),
-                ((2, 3, 7, 6), -ex, ctr - ex * hl),
-                ((3, 0, 4, 7), ey, ctr + ey * hw),
-                ((1, 2, 6, 5), -ey, ctr - ey * hw),
-                ((4, 5, 6, 7), np.array([0.0, 0, 1]), ctr + (0, 0, z1 - zc)),
-            ):
-                faces.append([base + q for q in quad])
-                face_obj.append(i)
-                normals.append(n)
-                centers.append(fc + (0, 0, zc))
-                fcolors.append(shade(color, n))
-
-        def flat(i: int, color: np.ndarray) -> None:  # a sprite colour slot (no facing test)
-            faces.append([0, 0, 0, 0])
-            face_obj.append(i)
-            normals.append(np.zeros(3))
-            centers.append(np.full(3, -1e9))
-            fcolors.append(color)
-
-        for i in range(len(o)):
-            self.vert_start[i] = len(verts)
-            f_start = len(faces)
-            shape, xy, yaw, (length, width, height) = self.shape[i], o.xy[i], o.yaw[i], o.size[i]
-            color = o.color[i].astype(np.float64)
-            if shape == "tree":
-                r = width
-                verts += [np.array([xy[0], xy[1], 0.0]), np.array([xy[0], xy[1], height - r])]
-                self.half_width[i], self.radius[i] = 0.18, r
-                flat(i, np.array([95.0, 70, 45]))
-                flat(i, color * 0.75)
-                flat(i, np.minimum(color * 1.15, 255))
-            elif shape == "pole":
-                tip = xy + np.array([math.cos(yaw), math.sin(yaw)]) * 1.6
-                verts += [np.array([xy[0], xy[1], 0.0]), np.array([xy[0], xy[1], height]), np.array([tip[0], tip[1], height])]
-                self.half_width[i] = 0.08
-                flat(i, color)
-                flat(i, np.array([250.0, 245, 210]))
-            elif shape == "cone":
-                verts += [np.array([xy[0], xy[1], 0.0]), np.array([xy[0], xy[1], height])]
-                self.half_width[i] = length / 2
-                flat(i, color)
-                flat(i, np.array([240.0, 240, 240]))
-            elif shape == "car":
-                dark = np.array([25.0, 25, 28])
-                glass = color * 0.35 + np.array([60.0, 70, 85]) * 0.65
-                box(i, xy, yaw, length / 2 * 0.92, width / 2 * 0.9, 0.0, 0.3, dark)
-                box(i, xy, yaw, length / 2, width / 2, 0.28, height * 0.62, color)
-                cab = xy + np.array([math.cos(yaw), math.sin(yaw)]) * (-0.1 * length)
-                box(i, cab, yaw, length * 0.27, width / 2 * 0.88, height * 0.62, height, glass)
-            else:
-                box(i, xy, yaw, length / 2, width / 2, 0.0, height, color)
-            self.face_range.append((f_start, len(faces)))
-        self.verts = np.array(verts, float).reshape(-1, 3)
-        self.faces = np.array(faces, np.int64).reshape(-1, 4)
-        self.face_obj = np.array(face_obj, np.int64)
-        self.face_normal = np.array(normals, float).reshape(-1, 3)
-        self.face_center = np.array(centers, float).reshape(-1, 3)
-        self.face_color = np.array(fcolors, float).reshape(-1, 3)
-        self.reach = o.size[:, 0] * 0.5 + o.size[:, 1] + 1.0 if len(o) else np.zeros(0)
-        self.anchor_xyz = np.c_[o.xy, np.zeros(len(o))] if len(o) else np.zeros((0, 3))
-        ends = np.append(self.vert_start[1:], len(self.verts)) if len(o) else np.zeros(0, np.int64)
-        self.vert_idx = [np.arange(a, b) for a, b in zip(self.vert_start, ends, strict=False)]
-        self.face_idx = [np.arange(a, b) for a, b in self.face_range]
-        self.n_verts = [len(v) for v in self.vert_idx]
-        self.n_faces = [len(f) for f in self.face_idx]
-        #: per object, its faces' sun-shaded colours as plain int lists (what cv2 wants)
-        self.colors = [self.face_color[a:b].astype(np.int32).tolist() for a, b in self.face_range]
-        #: a face is seen from a camera at c when normal · c > offset
-        self.face_offset = (self.face_normal * self.face_center).sum(axis=1)
-        #: per object, its faces' vertex indices relative to the object's first vertex
-        self.face_local = [self.faces[a:b] - sv for (a, b), sv in zip(self.face_range, self.vert_start, strict=False)]
-        self.half_width = self.half_width.tolist()
-        self.radius = self.radius.tolist()
 
 
 class TopDownRenderer:
@@ -389,12 +165,18 @@ class TopDownRenderer:
             p = np.c_[pts, np.ones(len(pts))] @ out_from_world.T
             return np.round(p[:, :2] * 16).astype(np.int32)
 
+        if dynamic is not None and len(dynamic) and self.world.config.shadows:  # the static world's are in the texture
+            near = np.flatnonzero(np.hypot(dynamic.xy[:, 0] - x, dynamic.xy[:, 1] - y) < self.span)
+            outlines = [
+                p for i in near for p in object_shadow(SHAPE_OF_KIND[dynamic.kind[i]], dynamic.xy[i], dynamic.size[i], self.world.sun_dir)
+            ]
+            darken_topdown(img, outlines, to_px)
         for o in (self.world.objects, dynamic):
             if o is None or not len(o):
                 continue
             near = np.nonzero(np.hypot(o.xy[:, 0] - x, o.xy[:, 1] - y) < self.span)[0]
             for i in near:
-                if _SHAPE_OF_KIND[o.kind[i]] == "tree":
+                if SHAPE_OF_KIND[o.kind[i]] == "tree":
                     c = to_px(o.xy[i : i + 1])[0]
                     cv2.circle(
                         img,

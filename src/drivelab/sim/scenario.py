@@ -357,6 +357,12 @@ def obstacle_pose(track: Track, ob: Obstacle) -> tuple[np.ndarray, float]:
     return track.point_at(s, ob.lateral_m)[0], float(track.heading_at(s)) + ob.yaw_rad
 
 
+def scenario_poses(track: Track, scenario: Scenario, time_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Where the scenario's obstacles stand at ``time_s``: centers (N, 2) and yaws (N,), in the order of its obstacles."""
+    poses = [obstacle_pose(track, ob.at_time(time_s)) for ob in scenario.obstacles]
+    return np.array([p[0] for p in poses], float).reshape(-1, 2), np.array([p[1] for p in poses], float)
+
+
 def scenario_objects(track: Track, scenario: Scenario, time_s: float = 0.0) -> WorldObjects:
     """The scenario's obstacles as world objects (positions at ``time_s`` for moving ones)."""
     records = []

@@ -14,8 +14,9 @@ import numpy as np
 
 from drivelab import _validate as v
 from drivelab.sim.camera import Camera, CameraConfig, select_cameras, udacity_rig, validate_rig
-from drivelab.sim.render import CameraRenderer, SceneMesh, TopDownRenderer
-from drivelab.sim.scenario import Scenario, ScenarioConfig, scenario_objects
+from drivelab.sim.render import CameraRenderer, TopDownRenderer
+from drivelab.sim.scenario import Scenario, ScenarioConfig, scenario_objects, scenario_poses
+from drivelab.sim.scene import SceneMesh
 from drivelab.sim.track import Track, TrackConfig
 from drivelab.sim.vehicle import Vehicle, VehicleConfig
 from drivelab.sim.world import World, WorldConfig, WorldObjects, build_world
@@ -123,10 +124,17 @@ class Simulator:
 
     def _place_obstacles(self, time_s: float) -> None:
         self.obstacles = scenario_objects(self.track, self.scenario, time_s)
-        if self.world.brightness != 1.0:  # lit like the world around them (their shadows are not drawn)
+        if self.world.brightness != 1.0:  # lit like the world around them
             self.obstacles.color = np.clip(self.obstacles.color * self.world.brightness, 0, 255).astype(np.uint8)
         self._dynamic = self._collision_set(self.obstacles)
         self._dynamic_mesh = SceneMesh(self.obstacles, self.world.sun_dir) if len(self.obstacles) else None
+
+    def _move_obstacles(self, time_s: float) -> None:
+        """Moving obstacles to where they are at ``time_s``: new positions, the same mesh moved (nothing rebuilt)."""
+        xy, yaw = scenario_poses(self.track, self.scenario, time_s)
+        self.obstacles.xy, self.obstacles.yaw = xy, yaw  # new arrays: earlier ground truth keeps its own
+        if self._dynamic_mesh is not None:
+            self._dynamic_mesh.move(xy, yaw)
 
     @staticmethod
     def _collision_set(o: WorldObjects) -> tuple[WorldObjects, np.ndarray, np.ndarray]:
@@ -146,7 +154,7 @@ class Simulator:
         if scenario is not None:
             self.set_scenario(scenario)
         elif self.scenario.moving:
-            self._place_obstacles(0.0)
+            self._move_obstacles(0.0)
         x, y, yaw = self.track.lane_pose(s_m, lateral_offset_m)
         self.vehicle.reset(x, y, yaw + heading_offset_rad, speed_mps)
         self.time_s = 0.0
@@ -180,7 +188,7 @@ class Simulator:
         self.vehicle.step(float(throttle), float(steering), float(brake), self.config.dt_s)
         self.time_s += self.config.dt_s
         if self.scenario.moving:
-            self._place_obstacles(self.time_s)
+            self._move_obstacles(self.time_s)
         self.ground_truth = self._measure()
         return self.ground_truth
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from drivelab import _validate as v
 from drivelab.sim.objects import KIND_NAMES, OBJECT_KINDS, kind_index
+from drivelab.sim.shadows import band_half_width, band_outline, sun_away
 from drivelab.sim.track import Track
 
 
@@ -267,10 +268,8 @@ def _cast_shadows(tex: np.ndarray, objects: WorldObjects, sun_dir: np.ndarray, o
     """Darken the ground where objects block the sun: long shadows when the sun is low."""
     if len(objects) == 0:
         return
-    away = -sun_dir[:2] / max(np.linalg.norm(sun_dir[:2]), 1e-6)
-    stretch = 1.0 / math.tan(math.asin(sun_dir[2]))  # shadow length per metre of height
+    away, perp, stretch = sun_away(sun_dir)  # shadow length per metre of height
     mask = np.zeros(tex.shape[:2], np.uint8)
-    perp = np.array([-away[1], away[0]])
     for k, xy, size in zip(objects.kind, objects.xy, objects.size, strict=False):
         shape = OBJECT_KINDS[KIND_NAMES[k]].shape
         h = size[2]
@@ -281,19 +280,10 @@ def _cast_shadows(tex: np.ndarray, objects: WorldObjects, sun_dir: np.ndarray, o
             ang = -math.degrees(math.atan2(away[1], away[0]))
             c = _to_px(center, origin, res) / 16
             cv2.ellipse(mask, (int(c[0]), int(c[1])), (int(axes[0]), int(axes[1])), ang, 0, 360, 255, -1, cv2.LINE_AA)
-            trunk = np.array(
-                [
-                    xy - perp * 0.2,
-                    xy + perp * 0.2,
-                    xy + perp * 0.2 + away * (h - 2 * r) * stretch,
-                    xy - perp * 0.2 + away * (h - 2 * r) * stretch,
-                ]
-            )
+            trunk = band_outline(xy, perp, 0.2, away * (h - 2 * r) * stretch)
             cv2.fillPoly(mask, [_to_px(trunk, origin, res)], 255, cv2.LINE_AA, shift=4)
         else:
-            half_w = max(size[0], size[1]) / 2 if shape != "pole" else 0.12
-            tip = away * h * stretch
-            poly = np.array([xy - perp * half_w, xy + perp * half_w, xy + perp * half_w + tip, xy - perp * half_w + tip])
+            poly = band_outline(xy, perp, band_half_width(shape, size), away * h * stretch)
             cv2.fillPoly(mask, [_to_px(poly, origin, res)], 255, cv2.LINE_AA, shift=4)
     ys, xs = np.nonzero(mask[::8, ::8])
     if len(ys) == 0:
