@@ -202,3 +202,19 @@ def test_object_kinds_are_one_table():
         object_kind("piano")
     with pytest.raises(ValueError, match="object kind"):
         Obstacle("piano", 10.0, 0.0)
+
+
+def test_scenery_collisions_through_the_grid_agree_with_testing_every_object():
+    sim = Simulator(3)
+    objs = sim.world.objects
+    rng = np.random.default_rng(0)
+    hits = 0
+    for i in rng.choice(len(objs), 40, replace=False):  # the car put down on and around scenery
+        for _ in range(5):
+            st = sim.vehicle.state
+            st.x_m, st.y_m = objs.xy[i] + rng.normal(0, 2.5, 2)
+            st.yaw_rad = float(rng.uniform(-math.pi, math.pi))
+            brute = sim._collides_with(*sim._static)
+            assert sim._hits_static() == brute
+            hits += brute
+    assert hits > 20

@@ -205,8 +205,10 @@ class ObjectPainter:
         r = (rot @ self.camera.R_car_from_cam).T
         cam = np.array([x, y, 0.0]) + rot @ self.camera.position_car
         depth = (np.c_[mesh.xy, np.zeros(mesh.count)] - cam) @ r[2]
+        # not of an object straddling the camera's plane: it is not drawn (no clipping), its shadow neither
+        straddles = np.abs(depth) < mesh.extent + NEAR_PLANE_M
         outlines = []
-        for i in np.flatnonzero((depth > -30.0) & (depth < 200.0)).tolist():
+        for i in np.flatnonzero((depth > -30.0) & (depth < 200.0) & ~straddles).tolist():
             outlines += object_shadow(mesh.shape[i], mesh.xy[i], mesh.size[i], mesh.sun)
         if outlines:
             darken_camera_frame(img, outlines, r, cam, self.camera.K, first_row)

@@ -106,6 +106,7 @@ class Simulator:
         self._topdown: dict[tuple[int, float], TopDownRenderer] = {}
         self.vehicle = Vehicle(self.config.vehicle)
         self._static = self._collision_set(self.world.objects)
+        self._static_grid = _object_grid(self.world.objects.xy, self._static[2] + self._car_reach_m)
         self.set_scenario(scenario if scenario is not None else self.config.scenario)
         self.reset()
 
@@ -206,7 +207,7 @@ class Simulator:
             self._progress += (s - self._s_prev + tr.length_m / 2) % tr.length_m - tr.length_m / 2
         self._s_prev = s
         hit = self._obstacle_hit()
-        collision = hit >= 0 or self._collides_with(*self._static)
+        collision = hit >= 0 or self._hits_static()
         return GroundTruth(
             time_s=self.time_s,
             x_m=st.x_m,
@@ -228,7 +229,7 @@ class Simulator:
         )
 
     def _collides(self) -> bool:
-        return self._collides_with(*self._dynamic) or self._collides_with(*self._static)
+        return self._collides_with(*self._dynamic) or self._hits_static()
 
     def _obstacle_hit(self) -> int:
         """Index of the first scenario obstacle the car's body overlaps, -1 when none (no cost without obstacles)."""
@@ -236,15 +237,28 @@ class Simulator:
             return -1
         return self._first_hit(*self._dynamic)
 
+    @property
+    def _car_reach_m(self) -> float:
+        return math.hypot(self.vehicle.config.length_m, self.vehicle.config.width_m) / 2
+
+    def _hits_static(self) -> bool:
+        """Whether the car's body overlaps scenery: only the objects of the car's grid cell are tested."""
+        st = self.vehicle.state
+        near = self._static_grid.get((math.floor(st.x_m / _GRID_M), math.floor(st.y_m / _GRID_M)))
+        return bool(near) and self._first_hit(*self._static, candidates=near) >= 0
+
     def _collides_with(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray) -> bool:
         return self._first_hit(o, half, reach) >= 0
 
-    def _first_hit(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray) -> int:
+    def _first_hit(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray, candidates: list[int] | None = None) -> int:
         if len(o) == 0:
             return -1
         st, cfg = self.vehicle.state, self.vehicle.config
-        d = np.hypot(o.xy[:, 0] - st.x_m, o.xy[:, 1] - st.y_m)
-        near = np.nonzero(d < reach + math.hypot(cfg.length_m, cfg.width_m) / 2)[0]
+        if candidates is None:
+            d = np.hypot(o.xy[:, 0] - st.x_m, o.xy[:, 1] - st.y_m)
+            near = np.nonzero(d < reach + self._car_reach_m)[0]
+        else:
+            near = [i for i in candidates if math.hypot(o.xy[i, 0] - st.x_m, o.xy[i, 1] - st.y_m) < reach[i] + self._car_reach_m]
         for i in near:  # separating-axis test between two rectangles
             if _rects_overlap(
                 (st.x_m, st.y_m),
@@ -287,6 +301,19 @@ class Simulator:
             self._topdown[key] = TopDownRenderer(self.world, size_px, span_m)
         st, cfg = self.vehicle.state, self.vehicle.config
         return self._topdown[key].render(st.x_m, st.y_m, st.yaw_rad, (cfg.length_m, cfg.width_m), trail_xy, dynamic=self.obstacles)
+
+
+_GRID_M = 16.0  #: cell size of the scenery's collision grid
+
+
+def _object_grid(xy: np.ndarray, radius_m: np.ndarray) -> dict[tuple[int, int], list[int]]:
+    """Grid cell -> the objects (ascending) whose circle of ``radius_m`` around their center reaches into the cell."""
+    grid: dict[tuple[int, int], list[int]] = {}
+    for i, ((x, y), r) in enumerate(zip(np.asarray(xy).tolist(), np.asarray(radius_m).tolist(), strict=True)):
+        for gx in range(math.floor((x - r) / _GRID_M), math.floor((x + r) / _GRID_M) + 1):
+            for gy in range(math.floor((y - r) / _GRID_M), math.floor((y + r) / _GRID_M) + 1):
+                grid.setdefault((gx, gy), []).append(i)
+    return grid
 
 
 def _corners(c: tuple[float, float] | np.ndarray, yaw: float, hl: float, hw: float) -> np.ndarray:
