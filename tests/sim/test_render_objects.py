@@ -226,3 +226,12 @@ def test_nearer_scenery_covers_farther_scenery(listed_far_first):
     uv, _ = sim.cameras["center"].project_car(np.array([[11.5, 0.0, 0.6]]))
     u, v = np.round(uv[0]).astype(int)
     assert img[v, u, 0] > 2 * img[v, u, 1], img[v, u]
+
+
+def test_the_painters_forget_the_meshes_of_earlier_scenarios():
+    sim = _sim()
+    for k in range(8):
+        sim.reset(scenario=Scenario("box", (Obstacle("box", 10.0 + k, 0.0),)))
+        sim.render_camera("center")
+    painter = sim._renderers["center"].painter
+    assert len(painter._sets) <= 4 and len({t for t, _ in painter._colors}) <= 4

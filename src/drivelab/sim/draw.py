@@ -106,6 +106,10 @@ class ObjectPainter:
         m[7, 0], m[7, 1], m[7, 2], m[7, 5] = x + c * px - s * py, y + s * px + c * py, pz, 1.0  # n · camera - offset
         cull, proj = m[:4].T, m[4:].T
         frames = [f for f in (self._frame(mesh, cull, proj) for mesh in meshes) if f is not None]
+        if len(self._sets) > len(meshes) + 2:  # forget the meshes of earlier scenarios
+            live = {mesh.token for mesh in meshes}
+            self._sets = {t: v for t, v in self._sets.items() if t in live}
+            self._colors = {k: v for k, v in self._colors.items() if k[0] in live}
         if len(frames) == 1:
             self._paint(img, frames[0], frames[0].order)
         elif frames:  # static scenery and obstacles in one order: runs of objects of one mesh at a time
