@@ -14,8 +14,9 @@ import numpy as np
 
 from drivelab import _validate as v
 from drivelab.sim.camera import Camera, CameraConfig, select_cameras, udacity_rig, validate_rig
-from drivelab.sim.render import CameraRenderer, SceneMesh, TopDownRenderer
-from drivelab.sim.scenario import Scenario, ScenarioConfig, scenario_objects
+from drivelab.sim.render import CameraRenderer, TopDownRenderer
+from drivelab.sim.scenario import Scenario, ScenarioConfig, scenario_objects, scenario_poses
+from drivelab.sim.scene import SceneMesh
 from drivelab.sim.track import Track, TrackConfig
 from drivelab.sim.vehicle import Vehicle, VehicleConfig
 from drivelab.sim.world import World, WorldConfig, WorldObjects, build_world
@@ -105,6 +106,7 @@ class Simulator:
         self._topdown: dict[tuple[int, float], TopDownRenderer] = {}
         self.vehicle = Vehicle(self.config.vehicle)
         self._static = self._collision_set(self.world.objects)
+        self._static_grid = _object_grid(self.world.objects.xy, self._static[2] + self._car_reach_m)
         self.set_scenario(scenario if scenario is not None else self.config.scenario)
         self.reset()
 
@@ -123,7 +125,7 @@ class Simulator:
 
     def _place_obstacles(self, time_s: float) -> None:
         self.obstacles = scenario_objects(self.track, self.scenario, time_s)
-        if self.world.brightness != 1.0:  # lit like the world around them (their shadows are not drawn)
+        if self.world.brightness != 1.0:  # lit like the world around them
             self.obstacles.color = np.clip(self.obstacles.color * self.world.brightness, 0, 255).astype(np.uint8)
         self._dynamic = self._collision_set(self.obstacles)
         self._mesh: SceneMesh | None = None  # built when a camera first needs it: a moving obstacle moves every step
@@ -134,6 +136,13 @@ class Simulator:
         if self._mesh is None and len(self.obstacles):
             self._mesh = SceneMesh(self.obstacles, self.world.sun_dir)
         return self._mesh
+
+    def _move_obstacles(self, time_s: float) -> None:
+        """Moving obstacles to where they are at ``time_s``: new positions, the same mesh moved (nothing rebuilt)."""
+        xy, yaw = scenario_poses(self.track, self.scenario, time_s)
+        self.obstacles.xy, self.obstacles.yaw = xy, yaw  # new arrays: earlier ground truth keeps its own
+        if self._dynamic_mesh is not None:
+            self._dynamic_mesh.move(xy, yaw)
 
     @staticmethod
     def _collision_set(o: WorldObjects) -> tuple[WorldObjects, np.ndarray, np.ndarray]:
@@ -153,7 +162,7 @@ class Simulator:
         if scenario is not None:
             self.set_scenario(scenario)
         elif self.scenario.moving:
-            self._place_obstacles(0.0)
+            self._move_obstacles(0.0)
         x, y, yaw = self.track.lane_pose(s_m, lateral_offset_m)
         self.vehicle.reset(x, y, yaw + heading_offset_rad, speed_mps)
         self.time_s = 0.0
@@ -187,7 +196,7 @@ class Simulator:
         self.vehicle.step(float(throttle), float(steering), float(brake), self.config.dt_s)
         self.time_s += self.config.dt_s
         if self.scenario.moving:
-            self._place_obstacles(self.time_s)
+            self._move_obstacles(self.time_s)
         self.ground_truth = self._measure()
         return self.ground_truth
 
@@ -205,7 +214,7 @@ class Simulator:
             self._progress += (s - self._s_prev + tr.length_m / 2) % tr.length_m - tr.length_m / 2
         self._s_prev = s
         hit = self._obstacle_hit()
-        collision = hit >= 0 or self._collides_with(*self._static)
+        collision = hit >= 0 or self._hits_static()
         return GroundTruth(
             time_s=self.time_s,
             x_m=st.x_m,
@@ -227,7 +236,7 @@ class Simulator:
         )
 
     def _collides(self) -> bool:
-        return self._collides_with(*self._dynamic) or self._collides_with(*self._static)
+        return self._collides_with(*self._dynamic) or self._hits_static()
 
     def _obstacle_hit(self) -> int:
         """Index of the first scenario obstacle the car's body overlaps, -1 when none (no cost without obstacles)."""
@@ -235,15 +244,28 @@ class Simulator:
             return -1
         return self._first_hit(*self._dynamic)
 
+    @property
+    def _car_reach_m(self) -> float:
+        return math.hypot(self.vehicle.config.length_m, self.vehicle.config.width_m) / 2
+
+    def _hits_static(self) -> bool:
+        """Whether the car's body overlaps scenery: only the objects of the car's grid cell are tested."""
+        st = self.vehicle.state
+        near = self._static_grid.get((math.floor(st.x_m / _GRID_M), math.floor(st.y_m / _GRID_M)))
+        return bool(near) and self._first_hit(*self._static, candidates=near) >= 0
+
     def _collides_with(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray) -> bool:
         return self._first_hit(o, half, reach) >= 0
 
-    def _first_hit(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray) -> int:
+    def _first_hit(self, o: WorldObjects, half: np.ndarray, reach: np.ndarray, candidates: list[int] | None = None) -> int:
         if len(o) == 0:
             return -1
         st, cfg = self.vehicle.state, self.vehicle.config
-        d = np.hypot(o.xy[:, 0] - st.x_m, o.xy[:, 1] - st.y_m)
-        near = np.nonzero(d < reach + math.hypot(cfg.length_m, cfg.width_m) / 2)[0]
+        if candidates is None:
+            d = np.hypot(o.xy[:, 0] - st.x_m, o.xy[:, 1] - st.y_m)
+            near = np.nonzero(d < reach + self._car_reach_m)[0]
+        else:
+            near = [i for i in candidates if math.hypot(o.xy[i, 0] - st.x_m, o.xy[i, 1] - st.y_m) < reach[i] + self._car_reach_m]
         for i in near:  # separating-axis test between two rectangles
             if _rects_overlap(
                 (st.x_m, st.y_m),
@@ -286,6 +308,19 @@ class Simulator:
             self._topdown[key] = TopDownRenderer(self.world, size_px, span_m)
         st, cfg = self.vehicle.state, self.vehicle.config
         return self._topdown[key].render(st.x_m, st.y_m, st.yaw_rad, (cfg.length_m, cfg.width_m), trail_xy, dynamic=self.obstacles)
+
+
+_GRID_M = 16.0  #: cell size of the scenery's collision grid
+
+
+def _object_grid(xy: np.ndarray, radius_m: np.ndarray) -> dict[tuple[int, int], list[int]]:
+    """Grid cell -> the objects (ascending) whose circle of ``radius_m`` around their center reaches into the cell."""
+    grid: dict[tuple[int, int], list[int]] = {}
+    for i, ((x, y), r) in enumerate(zip(np.asarray(xy).tolist(), np.asarray(radius_m).tolist(), strict=True)):
+        for gx in range(math.floor((x - r) / _GRID_M), math.floor((x + r) / _GRID_M) + 1):
+            for gy in range(math.floor((y - r) / _GRID_M), math.floor((y + r) / _GRID_M) + 1):
+                grid.setdefault((gx, gy), []).append(i)
+    return grid
 
 
 def _corners(c: tuple[float, float] | np.ndarray, yaw: float, hl: float, hw: float) -> np.ndarray:
