@@ -141,8 +141,8 @@ class Simulator:
         """Moving obstacles to where they are at ``time_s``: new positions, the same mesh moved (nothing rebuilt)."""
         xy, yaw = scenario_poses(self.track, self.scenario, time_s)
         self.obstacles.xy, self.obstacles.yaw = xy, yaw  # new arrays: earlier ground truth keeps its own
-        if self._dynamic_mesh is not None:
-            self._dynamic_mesh.move(xy, yaw)
+        if self._mesh is not None:  # else built where they are when a camera first needs it
+            self._mesh.move(xy, yaw)
 
     @staticmethod
     def _collision_set(o: WorldObjects) -> tuple[WorldObjects, np.ndarray, np.ndarray]:
