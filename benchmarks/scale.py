@@ -9,8 +9,9 @@ a ``ray.cluster_utils.Cluster`` of two nodes with one CPU each (each node a rayl
 machines, but both on this one). It checks that the three give the same table, prints the
 speed-ups (goal: >= 1.7x on two cores), and measures Ray's overhead per episode: what a task costs
 beyond the drive (its wall time as the driver sees it, less the drive's time in the worker) on
-trivial 0.1 s episodes. The per-episode costs feed the throughput model in docs/scale.md
-(``--model`` prints it).
+trivial 0.1 s episodes, and one scenario run's cost for a camera pilot and for the ground-truth
+expert; from those it prints the throughput model of docs/scale.md (1,000 tracks x 7 scenarios x
+5 pilots on 1-64 nodes).
 """
 
 from __future__ import annotations
@@ -82,6 +83,31 @@ def on_cluster(episodes: list[Episode], trivial: list[Episode]) -> dict:
     }
 
 
+def scenario_costs(spec_model: object, tracks: range = range(10000, 10002)) -> dict[str, float]:
+    """Median wall seconds of one scenario run (every named scenario on ``tracks``, seed 10000) in this process: the
+    ground-truth expert (no camera) and a camera pilot (the cloned model: one 320x160 frame a step and its network)."""
+    from drivelab.sim.scenario import NAMED_SCENARIOS
+
+    out = {}
+    for name, spec in (("expert-avoid", pilot_spec("expert-avoid")), ("camera pilot", spec_model)):
+        eps = [Episode(spec, t, sim_config=NO_SCENERY, scenario=n, scenario_seed=10000) for t in tracks for n in NAMED_SCENARIOS]
+        out[name] = statistics.median(r.wall_s for r in run_episodes(eps, InProcess(), progress=False))
+    return out
+
+
+def throughput_model(costs: dict[str, float], overhead_s: float, efficiency: float, startup_s: float) -> str:
+    """Hours for 1,000 tracks x 7 scenarios x 5 pilots (4 camera pilots and the expert) on 1-64 nodes of 2 and of 16
+    cores: the episodes' core-seconds (measured per episode, plus Ray's overhead) over the cores, at the parallel
+    efficiency measured on the two-node cluster, plus the cluster's start."""
+    episodes = {"camera pilot": 1000 * 7 * 4, "expert-avoid": 1000 * 7 * 1}
+    core_s = sum(n * (costs[k] + overhead_s) for k, n in episodes.items())
+    lines = ["| nodes | 2 cores each | 16 cores each |", "|---|---|---|"]
+    for nodes in (1, 2, 4, 8, 16, 32, 64):
+        cells = [f"{(startup_s + core_s / (nodes * cores * efficiency)) / 3600:.2f} h" for cores in (2, 16)]
+        lines.append(f"| {nodes} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pilot", type=Path, default=None, help="a cloned model folder (default: a tiny one trained first)")
@@ -95,6 +121,7 @@ def main() -> None:
         spec = pilot_spec(folder)
         episodes = [Episode(spec, 10000 + k, sim_config=NO_SCENERY, laps=None, max_seconds=args.seconds) for k in range(args.episodes)]
         trivial = [Episode(spec, 10000 + k % 4, sim_config=NO_SCENERY, laps=None, max_seconds=0.1) for k in range(30)]
+        costs = scenario_costs(spec)
         one_s, ref = timed(InProcess(), episodes)
         pool_s, pooled = timed(ProcessPool(2), episodes)
         ray = on_cluster(episodes, trivial)
@@ -114,6 +141,7 @@ def main() -> None:
         "ray_nodes_used": ray["nodes_used"],
         "episode_s_median": statistics.median(drive_s),
         "same_table": same,
+        "scenario_run_s": costs,
     }
     print(f"{args.episodes} episodes of {args.seconds:.0f} s simulated (a cloned PilotNet, held-out tracks, no scenery)")
     print(f"  --jobs 1 (this process):        {one_s:7.1f} s")
@@ -122,6 +150,10 @@ def main() -> None:
     print(f"  Ray cluster start: {ray['startup_s']:.1f} s", end="; ")
     print(f"overhead per episode: median {ray['overhead_ms']:.1f} ms, p90 {ray['overhead_p90_ms']:.1f} ms")
     print(f"  one episode drives in {statistics.median(drive_s):.2f} s (median); the same table on all three: {same}")
+    efficiency = min(1.0, (one_s / ray["wall_s"]) / 2)
+    print(f"  one scenario run: {', '.join(f'{k} {v:.2f} s' for k, v in costs.items())} (median, this process)")
+    print(f"\n1,000 tracks x 7 scenarios x 5 pilots (4 camera pilots, expert-avoid), at {efficiency:.0%} parallel efficiency:")
+    print(throughput_model(costs, ray["overhead_ms"] / 1000, efficiency, ray["startup_s"]))
     if args.json:
         args.json.write_text(json.dumps(out, indent=2))
     if not same:

@@ -38,7 +38,8 @@ def evaluate_scenarios(
 ) -> list[ScenarioEvaluation]:
     """Every pilot on every track × scenario × seed, on ``backend`` (default: this process, one simulator per track).
 
-    ``estimator``: the recipe of the warning's estimator (built afresh for every run; ground truth when None)."""
+    ``estimator``: the recipe of the warning's estimator (built once where the runs drive, reset for each; ground truth
+    when None)."""
     for name in scenarios:
         scenario_info(name)  # an unknown name lists the valid ones
     seeds = check_scenario_seeds(seeds)
