@@ -151,6 +151,10 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
                 ax.set_ylabel(label)
                 ax.grid(alpha=0.3)
         axes[0, 0].legend(loc="lower right")
+    from matplotlib.ticker import EngFormatter
+
+    for ax in axes[:, 0]:  # env steps as 200k, 1M: the full digits of long runs overlap
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(png_path, dpi=110)
