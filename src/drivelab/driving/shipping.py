@@ -39,8 +39,10 @@ class Shipped:
     inside: str = "."  #: the recipe's folder within the packed one (an RL run's ``best``: the run is packed)
 
     @property
-    def cache_key(self) -> tuple[str, Any]:
-        return self.digest, replace(self.recipe, path=None)
+    def cache_key(self) -> tuple[str, str, Any]:
+        """The same folder's contents, the same place in it, the same options: the same pilot (a run's ``best`` and
+        ``checkpoint`` share a digest)."""
+        return self.digest, self.inside, replace(self.recipe, path=None)
 
     @property
     def label(self) -> str:
