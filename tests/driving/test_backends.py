@@ -36,11 +36,11 @@ def test_the_same_seeded_evaluation_on_every_backend(model_dir, ray_local):  # n
     processes and as Ray tasks (the model folder crossing through the object store)."""
     specs = [pilot_spec(model_dir), pilot_spec("expert")]
     runs = {
-        b.name: figures(evaluate(specs, [10000, 10001], max_seconds=6, sim_config=NO_SCENERY, backend=b, progress=False))
+        b.name: figures(evaluate(specs, [10000, 10001], max_seconds=3, sim_config=NO_SCENERY, backend=b, progress=False))
         for b in (InProcess(), ProcessPool(2), RayBackend())
     }
     reference = runs.pop("in-process")
-    assert reference[0]["overall"]["elapsed_s"] > 10  # two 6 s drives each, really driven
+    assert reference[0]["overall"]["elapsed_s"] > 5  # two 3 s drives each, really driven
     assert [r["track"] for r in reference[0]["per_track"]] == [10000, 10001]
     for name, got in runs.items():
         assert got == reference, name

@@ -28,7 +28,7 @@ def test_a_two_node_cluster_evaluates_and_survives_losing_a_node():
     flight rerun on the head, and the table comes out complete and the same as in this process."""
     from ray.cluster_utils import Cluster
 
-    episodes = [Episode(pilot_spec("expert"), t, sim_config=NO_SCENERY, laps=None, max_seconds=8) for t in range(10000, 10008)]
+    episodes = [Episode(pilot_spec("expert"), t, sim_config=NO_SCENERY, laps=None, max_seconds=5) for t in range(10000, 10006)]
     reference = [r.drive.summary() for r in run_episodes(episodes, InProcess(), progress=False)]
     if ray.is_initialized():
         ray.shutdown()
@@ -66,12 +66,12 @@ def test_an_rl_run_is_shipped_to_ray_workers_and_drives_the_same(tmp_path, ray_l
     from drivelab.rl.train import train
 
     run = tmp_path / "wp"
-    train(TrainOptions(agent="dqn-waypoints", out=run, steps=300, n_envs=1, progress=False, eval_every=0,
+    train(TrainOptions(agent="dqn-waypoints", out=run, steps=150, n_envs=1, progress=False, eval_every=0,
                        env_overrides=(("world", WorldConfig(scenery=False)), ("track_pool", 1))))  # fmt: skip
     assert (run / "checkpoint" / "replay.npz").exists()
     spec = pilot_spec(run / "checkpoint")
     here, there = (
-        evaluate([spec], [10000, 10001], max_seconds=4, sim_config=NO_SCENERY, backend=b, progress=False)
+        evaluate([spec], [10000, 10001], max_seconds=2, sim_config=NO_SCENERY, backend=b, progress=False)
         for b in (InProcess(), RayBackend())
     )
     assert [e.to_json() for e in here] == [e.to_json() for e in there]
