@@ -26,15 +26,6 @@ CLOCK = datetime(2026, 1, 2, 3, 4, 5)
 FILES = ("driving_log.csv", "ground_truth.csv", "obstacles.csv", "drivelab.json")
 
 
-@pytest.fixture(scope="module")
-def ray_local():
-    ray = pytest.importorskip("ray")
-    # address="local": a fresh instance of this test's own, whatever other Ray clusters run on the machine
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning")
-    yield ray
-    ray.shutdown()
-
-
 def _record_both(out: Path, backend) -> None:
     # appended to an existing recording, with a track driven twice (in the order given)
     record(out / "rec", [3], laps=None, seconds=0.5, progress=False, sim_config=NO_SCENERY, cameras=("center",), clock_start=CLOCK)

@@ -8,7 +8,9 @@ time, or 2 s after the latest image there), the images are moved (renamed: no co
 filesystem), and then the rows are appended — ground truth and obstacles before the driving log's,
 as the Recorder writes them — after ``drivelab.json`` has its ``recordings`` entry. An interruption
 at any moment leaves a valid log: a row appears only once its images are in place, and the next
-append starts after every image there (rows of an interrupted append may be missing, never broken).
+append starts after every image there (rows of an interrupted append may be missing, never broken;
+its ``recordings`` entry in ``drivelab.json`` then names a drive with fewer rows, or none, as a killed
+Recorder's does).
 """
 
 from __future__ import annotations
