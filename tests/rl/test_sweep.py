@@ -12,7 +12,8 @@ from drivelab.errors import ConfigError  # noqa: E402
 from drivelab.rl.agents import agent_spec, hyper_with  # noqa: E402
 from drivelab.rl.learning_curve import episode_rows, read_curve  # noqa: E402
 from drivelab.rl.options import TrainOptions  # noqa: E402
-from drivelab.rl.sweep import SweepOptions, mean_std, read_records, sweep  # noqa: E402
+from drivelab.rl.sweep import SweepOptions, read_records, sweep  # noqa: E402
+from drivelab.rl.sweep_report import mean_std  # noqa: E402
 from drivelab.rl.train import train  # noqa: E402
 
 # a tiny sweep: 300 env steps of dqn-waypoints (learning from step 100 or 200), validated at 150 and 300 on one track for 3 s
