@@ -113,41 +113,30 @@ def build_model(
         if extractor == "pilotnet":
             policy_kwargs["features_extractor_kwargs"] = {"pretrained": pretrained, "freeze": freeze}
     policy = "MultiInputPolicy" if dict_obs else ("CnnPolicy" if len(env.observation_space.shape) == 3 else "MlpPolicy")
+    # what every algorithm takes; the off-policy ones also their replay
+    base: dict[str, Any] = dict(
+        policy=policy, env=env, learning_rate=hyper.learning_rate, batch_size=hyper.batch_size, gamma=hyper.gamma,
+        policy_kwargs=policy_kwargs, seed=seed, verbose=0, device="cpu",
+    )  # fmt: skip
     if isinstance(hyper, PPOConfig):
         model = PPO(
-            policy=policy,
-            env=env,
-            learning_rate=hyper.learning_rate,
+            **base,
             n_steps=hyper.n_steps,
-            batch_size=hyper.batch_size,
             n_epochs=hyper.n_epochs,
-            gamma=hyper.gamma,
             gae_lambda=hyper.gae_lambda,
             clip_range=hyper.clip_range,
             ent_coef=hyper.ent_coef,
             vf_coef=hyper.vf_coef,
             max_grad_norm=hyper.max_grad_norm,
-            policy_kwargs=policy_kwargs,
-            seed=seed,
-            verbose=0,
-            device="cpu",
         )
         model.set_logger(Logger(folder=None, output_formats=[]))
         return model
     common = dict(
-        policy=policy,
-        env=env,
-        learning_rate=hyper.learning_rate,
+        **base,
         buffer_size=hyper.buffer_size,
         learning_starts=hyper.learning_starts,
-        batch_size=hyper.batch_size,
-        gamma=hyper.gamma,
         train_freq=hyper.train_freq,
         gradient_steps=hyper.gradient_steps,
-        policy_kwargs=policy_kwargs,
-        seed=seed,
-        verbose=0,
-        device="cpu",
     )
     if isinstance(hyper, DQNConfig):
         cls = DoubleDQN if hyper.double_dqn else DQN
