@@ -53,6 +53,7 @@ class Observation:
 
     ``frames``: camera images by name, uint8 (H, W, 3) RGB — the same arrays every part sees,
     so treat them as read-only. ``speed_mps`` and ``time_s`` are what a real car reports too.
+    ``command`` is what a navigation system tells a driver on a route (CARLA's high-level command; "follow" on a loop).
     ``ground_truth`` (the simulator's state), ``track`` (the route it refers to), ``scenario``
     (what stands on the road) and ``vehicle`` (the car) are there for experts and labellers; a pilot that
     should drive from its cameras alone must not use them (and over a socket they are None).
@@ -66,6 +67,7 @@ class Observation:
     track: Track | None = None
     scenario: Scenario | None = None
     vehicle: VehicleConfig | None = None  #: the car's geometry and limits (for experts that plan with them)
+    command: str = "follow"  #: on a route, the navigation's command for the next junction: follow, left, right, straight
     extras: Mapping[str, object] = field(default_factory=dict)  #: anything else a source reports (e.g. Udacity's steering angle)
 
     def frame(self, name: str) -> np.ndarray:

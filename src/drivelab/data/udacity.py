@@ -42,6 +42,8 @@ GROUND_TRUTH_COLUMNS = (
     "speed_mps",
     "executed_steering",
 )
+#: a route's high-level command as ``ground_truth.csv`` writes it: CARLA 0.8's codes (2 on a loop)
+COMMAND_CODES = {"follow": 2, "left": 3, "right": 4, "straight": 5}
 
 _STAMP = re.compile(r"(\d{4})_(\d{2})_(\d{2})_(\d{2})_(\d{2})_(\d{2})_(\d{3})")
 
