@@ -1,8 +1,12 @@
-"""Procedural closed-loop tracks and their lane geometry (pure numpy, no rendering).
+"""Procedural closed-loop tracks, open polylines, and their lane geometry (pure numpy, no rendering).
 
 World frame: x east, y north, metres; headings in radians counter-clockwise from +x.
 Tracks run counter-clockwise. Lateral offsets are signed, positive to the LEFT of the
 reference line (the car's lane center unless a name says ``road``).
+
+A ``Track`` is closed (a loop: arc length wraps) or open (``closed=False``: a road or lane
+of a town, a route). Open tracks extend along their end tangents beyond both ends, so a
+car a little past an end still has a position, heading and waypoints.
 
 The centerline is a star-shaped polar curve ``r(θ) = R0 (1 + Σ a_k cos(kθ + p_k))``: smooth
 (continuous curvature), never self-intersecting while r > 0, and its harmonic amplitudes are
@@ -105,7 +109,12 @@ class Projection:
 
 @dataclass
 class Track:
-    """A closed centerline sampled uniformly in arc length, plus lane queries."""
+    """A centerline sampled uniformly in arc length, plus lane queries.
+
+    Closed (default): sample N-1 is followed by sample 0 and every arc length wraps. Open: the
+    line runs from sample 0 (s = 0) to sample N-1 (s = length_m) and continues straight along
+    the end tangents beyond them: positions extrapolate, heading and curvature hold the end value.
+    """
 
     xy: np.ndarray  #: (N, 2) centerline points, metres
     heading_rad: np.ndarray  #: (N,) tangent heading
@@ -113,11 +122,14 @@ class Track:
     spacing_m: float
     config: TrackConfig = field(default_factory=TrackConfig)
     seed: int | None = None
+    closed: bool = True
 
     def __post_init__(self) -> None:
         self.n = len(self.xy)
+        if not self.closed and self.n < 2:
+            raise ValueError(f"an open Track needs at least 2 samples, got {self.n}")
         self.s_m = np.arange(self.n) * self.spacing_m
-        self.length_m = self.n * self.spacing_m
+        self.length_m = self.n * self.spacing_m if self.closed else (self.n - 1) * self.spacing_m
         self._tangent = np.stack([np.cos(self.heading_rad), np.sin(self.heading_rad)], axis=1)
         self._normal = np.stack([-self._tangent[:, 1], self._tangent[:, 0]], axis=1)  # left normal
         # plain lists for the per-step single-point queries (numpy's per-call overhead dominates there)
@@ -176,6 +188,27 @@ class Track:
         return cls(xy=xy, heading_rad=heading, curvature_inv_m=kappa, spacing_m=spacing, config=config, seed=seed)
 
     @classmethod
+    def from_polyline(
+        cls,
+        xy: np.ndarray,
+        config: TrackConfig,
+        closed: bool,
+        spacing_m: float = 0.25,
+        seed: int | None = None,
+        *,
+        heading_rad: np.ndarray | None = None,
+        curvature_inv_m: np.ndarray | None = None,
+    ) -> Track:
+        """A polyline (N, 2) resampled uniformly in arc length (a closed one without repeating its first point).
+
+        Heading and signed curvature (left +) come from ``heading_rad`` / ``curvature_inv_m`` when the
+        caller knows them (exact geometry: interpolated at the new samples), else numerically from a
+        local linear fit of the segment headings (Gaussian weights over a few metres, so chord
+        polylines of arcs give their radius, and the fit stays unbiased at open ends).
+        """
+        return _from_polyline(cls, xy, config, closed, spacing_m, seed, heading_rad, curvature_inv_m)
+
+    @classmethod
     def circle(cls, radius_m: float, config: TrackConfig | None = None) -> Track:
         """A circular track (for tests and calibration)."""
         cfg = config or TrackConfig()
@@ -201,7 +234,10 @@ class Track:
                 out[start : start + 256] = np.argmin(d2, axis=1)
             return out
         hint = np.broadcast_to(np.asarray(hint, dtype=np.int64), (len(pts),))
-        idx = (hint[:, None] + np.arange(-window, window + 1)[None, :]) % self.n
+        if self.closed:
+            idx = (hint[:, None] + np.arange(-window, window + 1)[None, :]) % self.n
+        else:  # the window is clipped at the ends, never wrapped
+            idx = np.clip(hint[:, None] + np.arange(-window, window + 1)[None, :], 0, self.n - 1)
         cand = self.xy[idx]
         d2 = ((cand - pts[:, None, :]) ** 2).sum(axis=2)
         best = idx[np.arange(len(pts)), np.argmin(d2, axis=1)]
@@ -212,9 +248,15 @@ class Track:
         return best
 
     def project(self, points: np.ndarray, hint: np.ndarray | int | None = None) -> Projection:
-        """Project points (M, 2) onto the centerline, refined on the neighbouring segments."""
+        """Project points (M, 2) onto the centerline, refined on the neighbouring segments.
+
+        On an open track a point beyond an end projects onto the end tangent: s < 0 or s > length_m,
+        not clamped, so ``point_at(project(p).s_m, project(p).road_offset_m)`` gives p back there too.
+        """
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
         i = self.nearest_index(pts, hint)
+        if not self.closed:
+            return self._project_open(pts, i)
         # choose the segment [i-1, i] or [i, i+1] on which the point projects
         t_fwd = ((pts - self.xy[i]) * self._tangent[i]).sum(axis=1)
         i0 = np.where(t_fwd >= 0, i, (i - 1) % self.n)
@@ -245,6 +287,8 @@ class Track:
         With a hint (the index found on the previous step) it walks along the polyline to the
         local minimum of the distance, a few samples per step; without one it searches globally.
         """
+        if not self.closed:
+            return self._project_point_open(x, y, hint)
         n, xs, ys = self.n, self._xl, self._yl
         if hint is None:
             i = int(self.nearest_index(np.array([[x, y]]))[0])
@@ -288,7 +332,11 @@ class Track:
         return k / (1.0 - k * self.lane_offset_m)
 
     def interp(self, values: np.ndarray, s_m: np.ndarray | float) -> np.ndarray:
-        """Linear interpolation of a per-sample array at arc lengths (wrapping around the loop)."""
+        """Linear interpolation of a per-sample array at arc lengths (wrapping around a loop; holding
+        the end values beyond the ends of an open track)."""
+        if not self.closed:
+            i0, t = self._open_index(s_m)
+            return values[i0] * (1 - t) + values[i0 + 1] * t
         s = np.asarray(s_m, dtype=np.float64) % self.length_m
         f = s / self.spacing_m
         i0 = np.floor(f).astype(np.int64) % self.n
@@ -300,11 +348,19 @@ class Track:
         s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
         x = self.interp(self.xy[:, 0], s)
         y = self.interp(self.xy[:, 1], s)
+        if not self.closed:  # beyond an end: straight on along the end tangent
+            before, beyond = np.minimum(s, 0.0), np.maximum(s - self.length_m, 0.0)
+            x = x + before * self._tangent[0, 0] + beyond * self._tangent[-1, 0]
+            y = y + before * self._tangent[0, 1] + beyond * self._tangent[-1, 1]
         h = self.heading_at(s)
         off = np.broadcast_to(np.asarray(offset_m, dtype=np.float64), s.shape)
         return np.stack([x - np.sin(h) * off, y + np.cos(h) * off], axis=-1)
 
     def heading_at(self, s_m: np.ndarray | float) -> np.ndarray:
+        if not self.closed:
+            i0, t = self._open_index(s_m)
+            h0 = self.heading_rad[i0]
+            return wrap_angle(h0 + t * wrap_angle(self.heading_rad[i0 + 1] - h0))
         s = np.asarray(s_m, dtype=np.float64) % self.length_m
         f = s / self.spacing_m
         i0 = np.floor(f).astype(np.int64) % self.n
@@ -329,6 +385,69 @@ class Track:
         lo = self.xy.min(axis=0) - margin_m
         hi = self.xy.max(axis=0) + margin_m
         return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    # --- open tracks (closed ones never reach these: their arithmetic stays as it was) ---------
+    def _open_index(self, s_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Segment start index and fraction of arc lengths clamped to [0, length_m]."""
+        f = np.clip(np.asarray(s_m, dtype=np.float64), 0.0, self.length_m) / self.spacing_m
+        i0 = np.minimum(np.floor(f).astype(np.int64), self.n - 2)
+        return i0, f - i0
+
+    def _project_open(self, pts: np.ndarray, i: np.ndarray) -> Projection:
+        # segments are clipped to [0, n-2]; a point beyond an end projects onto the end tangent
+        # with s < 0 or s > length_m, the inverse of point_at's extrapolation
+        t_fwd = ((pts - self.xy[i]) * self._tangent[i]).sum(axis=1)
+        i0 = np.clip(np.where(t_fwd >= 0, i, i - 1), 0, self.n - 2)
+        i1 = i0 + 1
+        seg = self.xy[i1] - self.xy[i0]
+        seg_len2 = (seg**2).sum(axis=1)
+        t = np.clip(((pts - self.xy[i0]) * seg).sum(axis=1) / seg_len2, 0.0, 1.0)
+        rel = pts - (self.xy[i0] + seg * t[:, None])
+        road_offset = (seg[:, 0] * rel[:, 1] - seg[:, 1] * rel[:, 0]) / np.sqrt(seg_len2)
+        heading = wrap_angle(self.heading_rad[i0] + t * wrap_angle(self.heading_rad[i1] - self.heading_rad[i0]))
+        kappa = self.curvature_inv_m[i0] * (1 - t) + self.curvature_inv_m[i1] * t
+        s = self.s_m[i0] + t * self.spacing_m
+        for end, mask_sign in ((0, -1.0), (self.n - 1, 1.0)):
+            rel_end = pts - self.xy[end]
+            along = (rel_end * self._tangent[end]).sum(axis=1)
+            out = (i0 == min(end, self.n - 2)) & (along * mask_sign > 0)
+            if out.any():
+                s[out] = self.s_m[end] + along[out]
+                road_offset[out] = (rel_end[out] * self._normal[end]).sum(axis=1)
+                heading[out] = self.heading_rad[end]
+                kappa[out] = self.curvature_inv_m[end]
+        return Projection(
+            index=i0,
+            s_m=s,
+            road_offset_m=road_offset,
+            lateral_offset_m=road_offset - self.lane_offset_m,
+            heading_rad=heading,
+            curvature_inv_m=kappa,
+        )
+
+    def _project_point_open(self, x: float, y: float, hint: int | None) -> tuple[int, float, float, float, float]:
+        n, xs, ys = self.n, self._xl, self._yl
+        if hint is None:
+            i = int(self.nearest_index(np.array([[x, y]]))[0])
+        else:
+            i = min(max(hint, 0), n - 1)
+            d = (xs[i] - x) ** 2 + (ys[i] - y) ** 2
+            jumped = False
+            for step in (1, -1):
+                moved = 0
+                while moved < 400:
+                    j = i + step
+                    if j < 0 or j >= n:
+                        break
+                    dj = (xs[j] - x) ** 2 + (ys[j] - y) ** 2
+                    if dj >= d:
+                        break
+                    i, d, moved = j, dj, moved + 1
+                jumped = jumped or moved >= 400
+            if jumped:
+                i = int(self.nearest_index(np.array([[x, y]]))[0])
+        p = self._project_open(np.array([[x, y]]), np.array([i]))
+        return int(p.index[0]), float(p.s_m[0]), float(p.road_offset_m[0]), float(p.heading_rad[0]), float(p.curvature_inv_m[0])
 
 
 def _polar(theta: np.ndarray, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -361,3 +480,84 @@ def _min_far_distance(x: np.ndarray, y: np.ndarray) -> float:
     d = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
     d[ds < 60.0] = np.inf
     return float(d.min())
+
+
+def _from_polyline(
+    cls: type[Track],
+    xy: np.ndarray,
+    config: TrackConfig,
+    closed: bool,
+    spacing_m: float,
+    seed: int | None,
+    heading_rad: np.ndarray | None,
+    curvature_inv_m: np.ndarray | None,
+) -> Track:
+    pts = np.asarray(xy, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
+        raise ValueError(f"Track.from_polyline: xy must be a finite (N, 2) array with N >= 2, got shape {pts.shape}")
+    v.positive("Track.from_polyline", "spacing_m", spacing_m)
+    extra = {"heading_rad": heading_rad, "curvature_inv_m": curvature_inv_m}
+    for name, a in extra.items():
+        if a is not None and np.shape(a) != (len(pts),):
+            raise ValueError(f"Track.from_polyline: {name} must have shape ({len(pts)},) like xy, got {np.shape(a)}")
+    known = {k: np.asarray(a, dtype=np.float64) for k, a in extra.items() if a is not None}
+    if "heading_rad" in known:
+        known["heading_rad"] = np.unwrap(known["heading_rad"])
+    if closed and np.hypot(*(pts[-1] - pts[0])) < 1e-9:  # the loop's first point repeated at its end
+        pts, known = pts[:-1], {k: a[:-1] for k, a in known.items()}
+    if closed:  # close the loop for the arc length; the headings continue by the loop's winding
+        pts = np.vstack([pts, pts[:1]])
+        known = {k: np.append(a, a[0]) for k, a in known.items()}
+        if "heading_rad" in known:
+            h = known["heading_rad"]
+            h[-1] = h[-2] + wrap_angle(h[-1] - h[-2])
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    keep = np.concatenate([[True], seg > 1e-9])  # repeated points would give zero-length steps
+    pts, known = pts[keep], {k: a[keep] for k, a in known.items()}
+    s_dense = np.concatenate([[0.0], np.cumsum(seg[seg > 1e-9])])
+    length = float(s_dense[-1])
+    if length <= 0:
+        raise ValueError("Track.from_polyline: the polyline has zero length")
+    if closed:
+        n = max(int(round(length / spacing_m)), 3)
+        spacing = length / n
+        s_new = np.arange(n) * spacing
+    else:
+        m = max(int(round(length / spacing_m)), 1)
+        spacing = length / m
+        s_new = np.arange(m + 1) * spacing
+        s_new[-1] = length  # the end point exactly, not one rounding away
+    new_xy = np.stack([np.interp(s_new, s_dense, pts[:, 0]), np.interp(s_new, s_dense, pts[:, 1])], axis=1)
+    if len(known) < 2:
+        heading_fit, kappa_fit = _heading_fit(new_xy, spacing, closed, sigma_m=max(1.0, 1.5 * float(np.median(seg)), 2 * spacing))
+    heading = wrap_angle(np.interp(s_new, s_dense, known["heading_rad"])) if "heading_rad" in known else heading_fit
+    kappa = np.interp(s_new, s_dense, known["curvature_inv_m"]) if "curvature_inv_m" in known else kappa_fit
+    return cls(xy=new_xy, heading_rad=heading, curvature_inv_m=kappa, spacing_m=spacing, config=config, seed=seed, closed=closed)
+
+
+def _heading_fit(xy: np.ndarray, spacing: float, closed: bool, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and curvature at each sample: a Gaussian-weighted line fitted to the segment headings around it.
+
+    A line (not a plain average) so that constant curvature comes out exact, also at open ends
+    where the window is one-sided; the width smooths the kinks of chord polylines away.
+    """
+    d = np.diff(np.vstack([xy, xy[:1]]) if closed else xy, axis=0)
+    psi = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))  # segment j's heading, at arc length (j + 0.5) * spacing
+    m, n = len(psi), len(xy)
+    k = max(int(math.ceil(3 * sigma_m / spacing)), 1)
+    offsets = np.arange(-k, k)
+    j = np.arange(n)[:, None] + offsets[None, :]
+    delta = (offsets + 0.5) * spacing
+    w = np.broadcast_to(np.exp(-0.5 * (delta / sigma_m) ** 2), j.shape).copy()
+    if closed:  # periodic: one loop further on, the heading has turned by the loop's winding
+        turn = 2 * math.pi * round((psi[-1] - psi[0] + wrap_angle(psi[0] - psi[-1])) / (2 * math.pi))
+        vals = psi[j % m] + turn * np.floor_divide(j, m)
+    else:
+        inside = (j >= 0) & (j < m)
+        w[~inside] = 0.0
+        vals = psi[np.clip(j, 0, m - 1)]
+    s0, s1, s2 = w.sum(axis=1), (w * delta).sum(axis=1), (w * delta**2).sum(axis=1)
+    t0, t1 = (w * vals).sum(axis=1), (w * delta * vals).sum(axis=1)
+    det = s0 * s2 - s1**2
+    slope = np.where(det > 1e-12 * np.maximum(s0 * s2, 1e-300), (s0 * t1 - s1 * t0) / np.where(det > 0, det, 1.0), 0.0)
+    return wrap_angle((t0 - slope * s1) / s0), slope
