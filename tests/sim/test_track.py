@@ -231,3 +231,18 @@ def test_from_polyline_names_a_bad_argument(kwargs, field):
     args = {"xy": np.array([[0.0, 0.0], [10.0, 0.0]]), "config": TrackConfig(), "closed": False} | kwargs
     with pytest.raises(ValueError, match=field):
         Track.from_polyline(**args)
+
+
+def test_the_fast_projection_of_an_open_track_agrees_with_the_vectorised_one():
+    tr = _s_curve()
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-20, tr.length_m + 20, 400)
+    p = tr.point_at(s, rng.uniform(-4, 4, 400)) + rng.normal(0, 0.05, (400, 2))
+    pr = tr.project(p)
+    for k, (x, y) in enumerate(p):
+        for hint in (None, int(np.clip(s[k] / tr.spacing_m, 0, tr.n - 1)) + 7):
+            i, s_fast, off, heading, kappa = tr.project_point(float(x), float(y), hint=hint)
+            assert i == pr.index[k]
+            assert (s_fast, off, heading, kappa) == pytest.approx(
+                (pr.s_m[k], pr.road_offset_m[k], pr.heading_rad[k], pr.curvature_inv_m[k]), abs=1e-9
+            )

@@ -426,6 +426,8 @@ class Track:
         )
 
     def _project_point_open(self, x: float, y: float, hint: int | None) -> tuple[int, float, float, float, float]:
+        # project_point's walk and plain-float arithmetic, clipped at the ends instead of wrapped; beyond an
+        # end the end tangent, as in _project_open
         n, xs, ys = self.n, self._xl, self._yl
         if hint is None:
             i = int(self.nearest_index(np.array([[x, y]]))[0])
@@ -435,10 +437,8 @@ class Track:
             jumped = False
             for step in (1, -1):
                 moved = 0
-                while moved < 400:
+                while moved < 400 and 0 <= i + step < n:
                     j = i + step
-                    if j < 0 or j >= n:
-                        break
                     dj = (xs[j] - x) ** 2 + (ys[j] - y) ** 2
                     if dj >= d:
                         break
@@ -446,8 +446,26 @@ class Track:
                 jumped = jumped or moved >= 400
             if jumped:
                 i = int(self.nearest_index(np.array([[x, y]]))[0])
-        p = self._project_open(np.array([[x, y]]), np.array([i]))
-        return int(p.index[0]), float(p.s_m[0]), float(p.road_offset_m[0]), float(p.heading_rad[0]), float(p.curvature_inv_m[0])
+        if (x - xs[i]) * math.cos(self._hl[i]) + (y - ys[i]) * math.sin(self._hl[i]) < 0:
+            i -= 1
+        i = min(max(i, 0), n - 2)
+        for end in (0, n - 1):
+            if i == min(end, n - 2):
+                he = self._hl[end]
+                ce, se = math.cos(he), math.sin(he)
+                along = (x - xs[end]) * ce + (y - ys[end]) * se
+                if (along < 0) if end == 0 else (along > 0):
+                    off = -(x - xs[end]) * se + (y - ys[end]) * ce
+                    return i, end * self.spacing_m + along, off, he, self._kl[end]
+        i1 = i + 1
+        sx, sy = xs[i1] - xs[i], ys[i1] - ys[i]
+        l2 = sx * sx + sy * sy
+        rx, ry = x - xs[i], y - ys[i]
+        t = min(max((rx * sx + ry * sy) / l2, 0.0), 1.0)
+        off = (sx * (ry - t * sy) - sy * (rx - t * sx)) / math.sqrt(l2)
+        h = self._hl[i]
+        heading = (h + t * ((self._hl[i1] - h + math.pi) % (2 * math.pi) - math.pi) + math.pi) % (2 * math.pi) - math.pi
+        return i, (i + t) * self.spacing_m, off, heading, self._kl[i] * (1 - t) + self._kl[i1] * t
 
 
 def _polar(theta: np.ndarray, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
