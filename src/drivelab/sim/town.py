@@ -18,6 +18,7 @@ track (``Town.from_track``: one closed road without junctions, today's loops).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -210,7 +211,9 @@ class Town:
         return town_build.generate(cls, seed, config or TownConfig())
 
     @classmethod
-    def from_graph(cls, nodes_xy: np.ndarray, edges, config: TownConfig | None = None, seed: int | None = None) -> Town:
+    def from_graph(
+        cls, nodes_xy: np.ndarray, edges: Iterable[tuple[int, int]], config: TownConfig | None = None, seed: int | None = None
+    ) -> Town:
         """A town from node positions (N, 2) and undirected edges (i, j).
 
         Nodes of degree 3 become T junctions, degree 4 X junctions (junction ``j{i}`` is node i),
@@ -219,9 +222,9 @@ class Town:
         """
         from drivelab.sim import town_build
 
-        cfg = config or TownConfig()
-        roads, lanes, junctions = town_build.build(np.asarray(nodes_xy, dtype=np.float64), list(edges), cfg)
-        return cls(roads, lanes, junctions, cfg, seed, np.asarray(nodes_xy, dtype=np.float64), tuple(map(tuple, edges)))
+        cfg, xy, edges = config or TownConfig(), np.asarray(nodes_xy, dtype=np.float64), [tuple(e) for e in edges]
+        roads, lanes, junctions = town_build.build(xy, edges, cfg)
+        return cls(roads, lanes, junctions, cfg, seed, xy, tuple(edges))
 
     @classmethod
     def from_track(cls, track: Track) -> Town:
