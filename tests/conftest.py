@@ -40,3 +40,40 @@ def ray_local():
     init_ray(None, 2)
     yield ray
     ray.shutdown()
+
+
+#: a route log's steering per command: the turns opposite, follow and straight on the lane (a flip leaves them alone)
+ROUTE_STEERING = {"follow": 0.0, "left": -0.5, "right": 0.5, "straight": 0.0}
+
+
+@pytest.fixture(scope="session")
+def make_route_log():
+    """A factory of small hand-written route logs: ``images`` textured 320×160 frames, each recorded once under every
+    command of ``commands`` (with ``follow`` ``follow_repeats`` times, as turns are rare on a route), steering by
+    :data:`ROUTE_STEERING`; ``ground_truth.csv`` with a ``command`` column of CARLA's codes unless ``command_column=False``.
+    The label depends on the command alone, so only a command-conditioned model can fit it."""
+    import numpy as np
+
+    from drivelab.data.udacity import COMMAND_CODES, GROUND_TRUTH_COLUMNS
+
+    def make(folder, images=6, commands=("follow", "left", "right", "straight"), follow_repeats=3, command_column=True, seed=0):
+        rng = np.random.default_rng(seed)
+        (folder / "IMG").mkdir(parents=True)
+        log, truth = [], []
+        row = 0
+        for _ in range(images):
+            texture = cv2.resize(rng.integers(0, 256, (10, 20, 3), dtype=np.uint8), (320, 160), interpolation=cv2.INTER_LINEAR)
+            for command in commands:
+                for _ in range(follow_repeats if command == "follow" else 1):
+                    name = f"center_2026_01_01_00_{row // 60000:02d}_{row // 1000 % 60:02d}_{row % 1000:03d}.jpg"
+                    cv2.imwrite(str(folder / "IMG" / name), texture)
+                    log.append(f"IMG/{name},,,{ROUTE_STEERING[command]},0.3,0,10\n")
+                    values = [0, row / 30, 0, 0, 0, 0, 0, 0, 0, 4.47, ROUTE_STEERING[command]]
+                    truth.append(",".join(map(str, [name, *values, *([COMMAND_CODES[command]] if command_column else [])])) + "\n")
+                    row += 1
+        (folder / "driving_log.csv").write_text("".join(log))
+        header = ",".join([*GROUND_TRUTH_COLUMNS, *(["command"] if command_column else [])]) + "\n"
+        (folder / "ground_truth.csv").write_text(header + "".join(truth))
+        return folder
+
+    return make

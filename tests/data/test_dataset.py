@@ -78,3 +78,37 @@ def test_record_and_analyze_commands(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "effective fps" in printed and "steering std" in printed
     assert json.loads((tmp_path / "st.json").read_text())["rows"] == 60
+
+
+def test_command_balanced_epochs_draw_every_command_equally_often():
+    from drivelab.data.dataset import CommandBalancedSampler, EpochSampler
+
+    commands = np.array([0] * 90 + [1] * 4 + [2] * 5 + [3] * 1)  # turns are a few per cent of a route's frames
+    sampler = CommandBalancedSampler(commands, seed=3)
+    epochs = []
+    for epoch in (0, 1):
+        sampler.set_epoch(epoch)
+        keys = list(sampler)
+        assert len(keys) == 100 and len(set(keys)) == 100  # a repeated row is a new draw of augmentation randomness
+        draws, rows = np.divmod(keys, 100)
+        assert np.array_equal(np.bincount(commands[rows]), [25, 25, 25, 25])
+        assert set(np.bincount(rows[commands[rows] == 1], minlength=94)[90:94]) <= {6, 7}  # a rare command's rows, evenly
+        assert (draws // sampler.stride == epoch).all()  # the epoch travels in the index, as EpochSampler's does
+        epochs.append(keys)
+    assert epochs[0] != epochs[1]
+    again = CommandBalancedSampler(commands, seed=3)
+    again.set_epoch(1)
+    assert list(again) == epochs[1]  # seeded
+    one, plain = CommandBalancedSampler(np.zeros(50, int), seed=4), EpochSampler(50, seed=4)
+    one.set_epoch(2), plain.set_epoch(2)
+    assert list(one) == list(plain)  # one command: the plain shuffled order
+
+
+def test_samples_with_commands_batch_as_a_third_tensor(make_route_log, tmp_path):
+    log = read_log(make_route_log(tmp_path / "route", images=2, follow_repeats=2))
+    ds = DrivingDataset(log, SampleSpec(commands=True), augment=AugmentConfig(), seed=1)
+    x, y, command = next(iter(make_loader(ds, batch_size=10, shuffle=False, workers=0, balance=ds.commands)))
+    assert x.shape == (10, 3, 66, 200) and x.is_contiguous(memory_format=torch.channels_last)
+    assert y.shape == (10, 1) and command.dtype == torch.long and set(command.tolist()) <= {0, 1, 2, 3}
+    with pytest.raises(ValueError, match="need a 'command' column in ground_truth.csv"):
+        DrivingDataset(read_log(make_route_log(tmp_path / "old", command_column=False)), SampleSpec(commands=True))

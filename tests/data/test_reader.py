@@ -106,3 +106,23 @@ def test_missing_log_and_no_rows(tmp_path):
     (tmp_path / "driving_log.csv").write_text("center,left,right,steering,throttle,brake,speed\n")
     with pytest.raises(LogError, match="no data rows"):
         read_log(tmp_path)
+
+
+def test_route_commands_combine_with_logs_recorded_before_routes(make_route_log, tmp_path):
+    from drivelab.data.commands import command_indices
+
+    routes = make_route_log(tmp_path / "routes", images=1, follow_repeats=1)
+    old = make_route_log(tmp_path / "old", images=1, commands=("follow",), follow_repeats=2, command_column=False, seed=1)
+    assert command_indices(read_log(old)) is None
+    for logs in ([routes, old], [old, routes]):
+        log = read_logs(logs)
+        assert set(log.ground_truth) >= {"lateral_offset_m", "command"}  # a loop's only command is follow
+        expected = [2, 3, 4, 5, 2, 2] if logs[0] == routes else [2, 2, 2, 3, 4, 5]
+        assert log.ground_truth["command"].tolist() == expected
+        assert command_indices(log).tolist() == [c - 2 for c in expected]
+    gt = routes / "ground_truth.csv"
+    gt.write_text(gt.read_text().replace(",0.5,4\n", ",0.5,7\n"))  # the right turn's code
+    with pytest.raises(
+        LogError, match=r"routes/ground_truth.csv: the row of center_.*_002.jpg: column 'command' must be one of 2 \(follow\)"
+    ):
+        command_indices(read_log(routes))

@@ -188,6 +188,13 @@ class Augmenter:
         The viewpoint shift is composed with the crop and resize into one warp straight to the
         model's input size; the photometric augmentations then run on the small image.
         """
+        small, steering, _ = self.augment(img, camera, steering, speed_mph, rng, pre)
+        return small, steering
+
+    def augment(
+        self, img: np.ndarray, camera: str, steering: float, speed_mph: float, rng: np.random.Generator, pre: PreprocessConfig | None = None
+    ) -> tuple[np.ndarray, float, bool]:
+        """As :meth:`__call__`, and whether the sample was flipped (a flipped left turn is a right turn)."""
         cfg, pre = self.config, pre or PreprocessConfig()
         speed = speed_mph * MPH_TO_MPS
         steering = self.side_camera_steering(camera, steering, speed)
@@ -201,13 +208,14 @@ class Augmenter:
             steering = corrected_steering(self.geometry, steering, shift, yaw, speed, cfg.recovery_s)
         else:
             small = crop_resize(img, pre)
-        if cfg.flip_prob and rng.random() < cfg.flip_prob:
+        flipped = bool(cfg.flip_prob and rng.random() < cfg.flip_prob)
+        if flipped:
             small, steering = flip(small, steering)
         if cfg.brightness_prob and rng.random() < cfg.brightness_prob:
             small = brightness(small, rng, *cfg.brightness_range)
         if cfg.shadow_prob and rng.random() < cfg.shadow_prob:
             small = shadow(small, rng, *cfg.shadow_range)
-        return to_model_colors(small, pre), steering
+        return to_model_colors(small, pre), steering, flipped
 
 
 def _shifted_input(img: np.ndarray, camera: Camera, shift_m: float, yaw_rad: float, pre: PreprocessConfig) -> np.ndarray:

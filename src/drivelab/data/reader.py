@@ -23,6 +23,7 @@ import numpy as np
 
 from drivelab.data.udacity import (
     COLUMNS,
+    COMMAND_CODES,
     GROUND_TRUTH_NAME,
     IMAGE_COLUMNS,
     IMG_DIR,
@@ -67,7 +68,8 @@ class DrivingLog:
         """The first log's drivelab.json (rig and rate), if any log has one."""
         return next((m for m in self.meta if m), None)
 
-    ground_truth: dict[str, np.ndarray] | None = None  #: per row, when every log has ground_truth.csv
+    #: per row, when every log has ground_truth.csv: the columns all of them have (``command``: see _combine_ground_truth)
+    ground_truth: dict[str, np.ndarray] | None = None
     dropped: int = 0  #: rows dropped for missing images
 
     def __len__(self) -> int:
@@ -203,8 +205,18 @@ def read_logs(paths: list[str | os.PathLike[str]] | tuple, strict: bool = False)
         meta=metas,
     )
     if all(g is not None for g in gts) and gts:
-        log.ground_truth = {k: np.concatenate([g[k] for g in gts]) for k in gts[0]}
+        log.ground_truth = _combine_ground_truth(gts, np.bincount(log.source, minlength=len(gts)))  # type: ignore[arg-type]
     return _check_images(log, strict)
+
+
+def _combine_ground_truth(gts: list[dict[str, np.ndarray]], rows: np.ndarray) -> dict[str, np.ndarray]:
+    """The columns every log has; ``command`` where any log has it, with follow for the rows of a log recorded
+    before routes (a loop: its only command is follow)."""
+    follow = float(COMMAND_CODES["follow"])
+    if any("command" in g for g in gts):
+        gts = [g if "command" in g else {**g, "command": np.full(int(n), follow)} for g, n in zip(gts, rows, strict=True)]
+    names = [k for k in gts[0] if all(k in g for g in gts)]
+    return {k: np.concatenate([g[k] for g in gts]) for k in names}
 
 
 def _parse(log_path: Path) -> list[tuple[int, dict[str, object]]]:
