@@ -75,6 +75,7 @@ def test_training_writes_every_artifact(model_dir):
         assert (model_dir / name).exists(), name
     meta = json.loads((model_dir / "model.json").read_text())
     assert meta["architecture"]["parameters"] == 252_219
+    assert meta["architecture"]["branches"] == 1 and "commands" not in meta["architecture"]  # a loop: no route commands
     assert meta["preprocess"]["color"] == "yuv" and meta["camera"]["width_px"] == 320
     assert meta["epochs"] == 2 and len(meta["metrics"]["val_mse"]) == 2
     assert meta["data"]["rows"] == 150 and len(meta["data"]["fingerprint"]) == 16

@@ -85,6 +85,7 @@ def test_a_model_folder_written_by_drivelab_0_1_loads_and_drives(model_dir, tmp_
     shutil.copy(Path(__file__).parent / "fixtures" / "model_card_drivelab_0.1.json", old / "model.json")
     card = ModelCard.read(old / "model.json")
     assert card.format_version == 1 and card.outputs == 1 and card.label == "steering" and card.camera["width_px"] == 320
+    assert card.branches == 1 and card.commands == ()  # no 'architecture.branches' before command-conditioned models
     res = drive(
         Simulator(10001, SimConfig(world=WorldConfig(scenery=False))), ModelPilot.load(old), laps=None, max_seconds=1.0, progress=False
     )

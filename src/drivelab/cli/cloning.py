@@ -56,6 +56,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     res = train(args.data, args.out, cfg, resume=args.resume)
     print(
         f"trained {res.epochs_done} epochs (best {res.best_epoch}, val mse {min(res.val_mse):.5f}"
-        f"{', stopped early' if res.stopped_early else ''}); wrote {args.out}/model.safetensors, model.json, loss.png, model.onnx"
+        f"{', stopped early' if res.stopped_early else ''})"
+        f"{f', a command-conditioned model with {res.branches} branches' if res.branches > 1 else ''}; "
+        f"wrote {args.out}/model.safetensors, model.json, loss.png, model.onnx"
     )
     return 0

@@ -10,6 +10,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from drivelab.data.commands import COMMANDS
 from drivelab.data.preprocess import PreprocessConfig
 from drivelab.data.udacity import read_json_object
 from drivelab.errors import FileFormatError
@@ -30,6 +31,9 @@ class ModelCard:
     preprocess: PreprocessConfig
     camera: dict | None  #: the center camera the model was trained on (CameraConfig fields), if known
     raw: dict = field(repr=False)
+    #: 1, or one head per route command (``architecture.branches``; a card without the field has one)
+    branches: int = 1
+    commands: tuple[str, ...] = ()  #: the branches' commands in order (``architecture.commands``), for a branched model
 
     @classmethod
     def read(cls, path: str | os.PathLike[str]) -> ModelCard:
@@ -57,6 +61,7 @@ class ModelCard:
             ) from None
         if outputs not in (1, 2):
             raise FileFormatError(path, f"field 'architecture.outputs' must be 1 or 2, got {outputs}")
+        branches, commands = _branches(path, arch)
         if label not in ("steering", "curvature"):
             raise FileFormatError(path, f"field 'label' must be 'steering' or 'curvature', got {label!r}")
         camera = raw.get("camera")
@@ -65,7 +70,22 @@ class ModelCard:
                 CameraConfig(**camera)  # the fields a driver compares against its rig
             except (TypeError, ValueError) as e:
                 raise FileFormatError(path, f"field 'camera' must be a center camera's settings or null ({e})") from None
-        return cls(os.fspath(path), version, outputs, label, preprocess, camera, raw)
+        return cls(os.fspath(path), version, outputs, label, preprocess, camera, raw, branches, commands)
+
+
+def _branches(path: str | os.PathLike[str], arch: dict) -> tuple[int, tuple[str, ...]]:
+    """``architecture.branches`` (default 1: the cards before command-conditioned models) and its commands."""
+    branches = arch.get("branches", 1)
+    if branches == 1:
+        return 1, ()
+    if branches != len(COMMANDS) or isinstance(branches, bool):
+        raise FileFormatError(path, f"field 'architecture.branches' must be 1 or {len(COMMANDS)} (one per route command), got {branches!r}")
+    commands = arch.get("commands")
+    if commands != list(COMMANDS):
+        raise FileFormatError(
+            path, f"field 'architecture.commands' must list the branches' commands {list(COMMANDS)} in this order, got {commands!r}"
+        )
+    return branches, COMMANDS
 
 
 def is_model_folder(path: Path) -> bool:

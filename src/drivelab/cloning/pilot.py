@@ -2,18 +2,20 @@
 
 Inference runs in onnxruntime (model.onnx) and falls back to torch (model.safetensors). The
 speed controller is drive.py's: ``throttle = Kp·(set − v) + Ki·Σ(set − v)`` with Kp 0.1 and
-Ki 0.002 per frame, set speed 9 mph by default; a negative command brakes.
+Ki 0.002 per frame, set speed 9 mph by default; a negative command brakes. A command-conditioned
+model (one branch per route command) steers with the branch of ``observation.command``.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from drivelab.cloning.card import is_model_folder
+from drivelab.data.commands import command_index
 from drivelab.data.preprocess import PreprocessConfig, preprocess
 from drivelab.driving.pilots import PilotKind, PilotOptions
 from drivelab.driving.speed import PIController, split_throttle
@@ -26,7 +28,7 @@ __all__ = ["PILOT_KIND", "IncompatibleModelError", "ModelPilot", "SteeringModel"
 
 
 class SteeringModel:
-    """Preprocessed frames (N, 66, 200, 3) uint8 -> model outputs (N, outputs)."""
+    """Preprocessed frames (N, 66, 200, 3) uint8, and for a branched model each frame's command -> outputs (N, outputs)."""
 
     def __init__(self, model_dir: str | os.PathLike[str], backend: str = "auto", threads: int = 1) -> None:
         from drivelab.cloning.train import load_model
@@ -59,14 +61,26 @@ class SteeringModel:
 
             torch.set_num_threads(threads)
 
-    def __call__(self, batch_hwc: np.ndarray) -> np.ndarray:
+    def __call__(self, batch_hwc: np.ndarray, commands: Sequence[str] | None = None) -> np.ndarray:
+        """``commands``: one per frame (follow, left, right, straight), for a branched model; a one-branch model needs none."""
+        every = self.all_branches(batch_hwc)  # (N, branches, outputs)
+        if self.card.branches == 1:
+            return every[:, 0]
+        if commands is None or len(commands) != len(every):
+            raise ValueError(f"{self.dir}: a command-conditioned model needs one route command per frame, got {commands!r}")
+        return every[np.arange(len(every)), [command_index(c) for c in commands]]
+
+    def all_branches(self, batch_hwc: np.ndarray) -> np.ndarray:
+        """Every branch's outputs (N, branches, outputs); the ONNX model and the torch fallback give them side by side."""
         x = np.ascontiguousarray(batch_hwc.transpose(0, 3, 1, 2))
         if self.backend == "onnx":
-            return self.session.run(None, {"image": x})[0]
-        import torch
+            out = self.session.run(None, {"image": x})[0]
+        else:
+            import torch
 
-        with torch.no_grad():
-            return self.torch_model(torch.from_numpy(x)).numpy()
+            with torch.no_grad():
+                out = self.torch_model.all_branches(torch.from_numpy(x)).numpy()
+        return out.reshape(len(x), self.card.branches, self.card.outputs)
 
 
 class ModelPilot:
@@ -131,7 +145,7 @@ class ModelPilot:
             raise IncompatibleModelError(
                 f"{self.model.dir}: trained on {cam['width_px']}x{cam['height_px']} center frames, got {frame.shape[1]}x{frame.shape[0]}"
             )
-        out = self.model(preprocess(frame, self.preprocess)[None])[0]
+        out = self.model(preprocess(frame, self.preprocess)[None], [observation.command])[0]
         steering = self.steering_from_output(out)
         throttle, brake = split_throttle(self.speed.throttle(observation.speed_mps / MPH_TO_MPS))
         if self.use_model_throttle:

@@ -7,6 +7,11 @@ optimizer, as safetensors, and ``state.json``). Every file is written to a tempo
 renamed, and the state names the checkpoint file it belongs to, so a run killed at any moment
 resumes (``resume=True``) from its last completed epoch. Augmentation, shuffling and dropout are
 seeded per epoch, so a resumed run continues exactly as the uninterrupted one would have.
+
+A log with route commands (``ground_truth.csv``'s ``command`` column, with some command other than
+follow) trains the command-conditioned PilotNet of conditional imitation learning: one head per
+command over a shared trunk, each sample's loss on its command's head only, and epochs drawn with
+every command equally often (:class:`~drivelab.data.dataset.CommandBalancedSampler`).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from drivelab._io import atomic_write_text
 from drivelab.cloning.card import CARD_NAME, MODEL_FORMAT, MODEL_FORMAT_VERSION, WEIGHTS_NAME, ModelCard
 from drivelab.cloning.model import PilotNet, parameter_count
 from drivelab.data.augment import AugmentConfig
+from drivelab.data.commands import COMMANDS, command_indices, has_commands
 from drivelab.data.dataset import DrivingDataset, SampleSpec, cameras_read, make_loader, split_by_row
 from drivelab.data.frame_cache import cache_frames
 from drivelab.data.preprocess import PreprocessConfig
@@ -81,6 +87,7 @@ class TrainResult:
     val_mse: list[float]
     stopped_early: bool
     samples_per_s: float
+    branches: int = 1  #: 1, or one per route command (drivelab.data.commands.COMMANDS)
 
 
 def _atomic_save(tensors: dict[str, torch.Tensor], path: Path) -> None:
@@ -152,21 +159,28 @@ def train(
     tr_idx, va_idx = split_by_row(len(log), cfg.val, seed=cfg.seed)
     if len(tr_idx) == 0:
         raise ValueError(f"no training rows left after a validation split of {cfg.val}; record more data or lower --val")
-    spec = SampleSpec(preprocess=cfg.preprocess, label=cfg.label, throttle=cfg.throttle)
+    commands = command_indices(log)
+    branches = len(COMMANDS) if has_commands(commands) else 1
+    _say_commands(commands, log_fn)
+    spec = SampleSpec(preprocess=cfg.preprocess, label=cfg.label, throttle=cfg.throttle, commands=branches > 1)
     train_ds = DrivingDataset(log.subset(tr_idx), spec, augment=cfg.augment, seed=cfg.seed, frames=frames)
     val_ds = DrivingDataset(log.subset(va_idx), spec, augment=None, frames=frames) if len(va_idx) else None
     workers = cfg.workers if cfg.workers is not None else min(2, max(1, (os.cpu_count() or 2) - 1))
 
     torch.manual_seed(cfg.seed)
-    model = PilotNet(outputs=2 if cfg.throttle else 1).to(memory_format=torch.channels_last)
+    model = PilotNet(outputs=2 if cfg.throttle else 1, branches=branches).to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     history: dict = {"train_mse": [], "val_mse": [], "best_val": None, "best_epoch": 0, "bad_epochs": 0}
+    if branches > 1:
+        history["val_mse_by_command"] = {c: [] for c in COMMANDS}
     start_epoch = 0
     if resume and state_path.exists():
         state = read_json_object(state_path, "training checkpoint state")
         for key in ("epoch", "checkpoint", "history", "optimizer", "config", "data_fingerprint"):
             if key not in state:
                 raise FileFormatError(state_path, f"field {key!r} is missing; delete {ck_dir} to start the run afresh")
+        if state.get("branches", 1) != branches:
+            raise ValueError(f"{out}: --resume of a run with {state.get('branches', 1)} branch(es), but the data now gives {branches}")
         if state["config"] != cfg.resume_key():
             raise ValueError(
                 f"{out}: --resume with other training settings than the interrupted run (saved: {state['config']}, now: {cfg.resume_key()})"
@@ -197,7 +211,8 @@ def train(
             break
         torch.manual_seed(cfg.seed * 1000 + epoch)  # dropout of this epoch
         if loader is None:
-            loader = make_loader(train_ds, batch_size=cfg.batch, shuffle=True, workers=workers, seed=cfg.seed)
+            balance = train_ds.commands if branches > 1 else None  # every command equally often per epoch
+            loader = make_loader(train_ds, batch_size=cfg.batch, shuffle=True, workers=workers, seed=cfg.seed, balance=balance)
         loader.sampler.set_epoch(epoch)  # this epoch's order and augmentations
         model.train()
         total, seen = 0.0, 0
@@ -210,10 +225,10 @@ def train(
             leave=False,
             mininterval=0.5 if sys.stderr.isatty() else 30.0,
         )
-        for x, y in loader:
+        for x, y, *command in loader:
             x = x.contiguous(memory_format=torch.channels_last)
             opt.zero_grad(set_to_none=True)
-            loss = torch.nn.functional.mse_loss(model(x), y)
+            loss = torch.nn.functional.mse_loss(model(x, *command), y)  # a branched model: each sample's own branch only
             loss.backward()
             opt.step()
             total += loss.item() * len(x)
@@ -223,9 +238,11 @@ def train(
         bar.close()
         rate = seen / (time.perf_counter() - t0)
         train_mse = total / max(seen, 1)
-        val_mse = evaluate_mse(model, val_ds, cfg.batch) if val_ds is not None else train_mse
+        val_mse, by_command = evaluate(model, val_ds, cfg.batch) if val_ds is not None else (train_mse, {})
         history["train_mse"].append(train_mse)
         history["val_mse"].append(val_mse)
+        for c, values in history.get("val_mse_by_command", {}).items():
+            values.append(by_command.get(c))  # None: no validation row of that command
         improved = history["best_val"] is None or val_mse < history["best_val"]
         if improved:
             history["best_val"], history["best_epoch"], history["bad_epochs"] = val_mse, epoch + 1, 0
@@ -246,37 +263,67 @@ def train(
                     "optimizer": opt_meta,
                     "config": cfg.resume_key(),
                     "data_fingerprint": fingerprint,
+                    "branches": branches,
                 }
             ),
         )
         for old in ck_dir.glob("last-*.safetensors"):
             if old.name != ck_name:
                 old.unlink()
-        _write_model_json(out, cfg, log, fingerprint, n_params, history, epoch + 1, data)
+        _write_model_json(out, cfg, log, fingerprint, n_params, history, epoch + 1, data, branches)
         plot_loss(history, out / "loss.png")
-        log_fn(f"epoch {epoch + 1}: train mse {train_mse:.5f}, val mse {val_mse:.5f}{' (best)' if improved else ''}, {rate:.0f} samples/s")
+        per = ", ".join(f"{c} {v:.5f}" for c, v in by_command.items()) if branches > 1 else ""
+        log_fn(
+            f"epoch {epoch + 1}: train mse {train_mse:.5f}, val mse {val_mse:.5f}{f' ({per})' if per else ''}"
+            f"{' (best)' if improved else ''}, {rate:.0f} samples/s"
+        )
     else:
         stopped_early = history["bad_epochs"] >= cfg.patience and len(history["train_mse"]) < cfg.epochs
     if not (out / "model.safetensors").exists():
         raise RuntimeError(f"{out}: no epoch completed")
     export_onnx(out)
-    return TrainResult(out, len(history["train_mse"]), history["best_epoch"], history["train_mse"], history["val_mse"], stopped_early, rate)
+    h = history
+    return TrainResult(out, len(h["train_mse"]), h["best_epoch"], h["train_mse"], h["val_mse"], stopped_early, rate, branches)
+
+
+def _say_commands(commands: np.ndarray | None, log_fn) -> None:  # noqa: ANN001
+    """One line on what the log's route commands make of the model."""
+    if commands is None:
+        return
+    counts = ", ".join(f"{c} {n}" for c, n in zip(COMMANDS, np.bincount(commands, minlength=len(COMMANDS)), strict=True))
+    if has_commands(commands):
+        log_fn(
+            f"the log has route commands ({counts} rows): training a command-conditioned PilotNet, one branch per command "
+            "(conditional imitation learning), every command drawn equally often in each epoch"
+        )
+    else:
+        log_fn("the log's route commands are all 'follow': training one branch")
 
 
 @torch.no_grad()
-def evaluate_mse(model: torch.nn.Module, ds: DrivingDataset, batch: int = 128) -> float:
+def evaluate(model: PilotNet, ds: DrivingDataset, batch: int = 128) -> tuple[float, dict[str, float]]:
+    """Validation MSE over all rows, and for a branched model per command (the commands that have rows)."""
     model.eval()
     loader = make_loader(ds, batch_size=batch, shuffle=False, workers=0)
     total, n = 0.0, 0
-    for x, y in loader:
-        pred = model(x.contiguous(memory_format=torch.channels_last))
+    sums, counts = np.zeros(len(COMMANDS)), np.zeros(len(COMMANDS))
+    for x, y, *command in loader:
+        pred = model(x.contiguous(memory_format=torch.channels_last), *command)
         total += torch.nn.functional.mse_loss(pred, y, reduction="sum").item() / y.shape[1]
         n += len(x)
-    return total / max(n, 1)
+        if command:
+            np.add.at(sums, command[0].numpy(), ((pred - y) ** 2).mean(dim=1).double().numpy())
+            np.add.at(counts, command[0].numpy(), 1)
+    by_command = {c: float(sums[k] / counts[k]) for k, c in enumerate(COMMANDS) if counts[k]}
+    return total / max(n, 1), by_command
+
+
+def evaluate_mse(model: PilotNet, ds: DrivingDataset, batch: int = 128) -> float:
+    return evaluate(model, ds, batch)[0]
 
 
 def _write_model_json(
-    out: Path, cfg: TrainConfig, log: DrivingLog, fingerprint: str, n_params: int, history: dict, epochs: int, data: list
+    out: Path, cfg: TrainConfig, log: DrivingLog, fingerprint: str, n_params: int, history: dict, epochs: int, data: list, branches: int
 ) -> None:
     meta = {
         "format": MODEL_FORMAT,
@@ -284,6 +331,8 @@ def _write_model_json(
         "architecture": {
             "name": "PilotNet",
             "outputs": 2 if cfg.throttle else 1,
+            "branches": branches,
+            **({"commands": list(COMMANDS)} if branches > 1 else {}),
             "parameters": n_params,
             "input": [3, 66, 200],
             "input_dtype": "uint8",
@@ -298,7 +347,12 @@ def _write_model_json(
         "data": {"logs": [str(Path(p)) for p in data], "rows": len(log), "fingerprint": fingerprint},
         "epochs": epochs,
         "best_epoch": history["best_epoch"],
-        "metrics": {"train_mse": history["train_mse"], "val_mse": history["val_mse"], "best_val_mse": history["best_val"]},
+        "metrics": {
+            "train_mse": history["train_mse"],
+            "val_mse": history["val_mse"],
+            "best_val_mse": history["best_val"],
+            **({"val_mse_by_command": history["val_mse_by_command"]} if "val_mse_by_command" in history else {}),
+        },
         "train_config": json.loads(json.dumps(asdict(cfg))),
     }
     atomic_write_text(out / "model.json", json.dumps(meta, indent=2))
@@ -338,7 +392,7 @@ def load_model(model_dir: str | os.PathLike[str]) -> tuple[PilotNet, ModelCard]:
         if not p.exists():
             raise MissingFileError(p, f"missing: {d} is not a drivelab model folder (it needs {CARD_NAME} and {WEIGHTS_NAME})")
     card = ModelCard.read(card_path)
-    model = PilotNet(outputs=card.outputs)
+    model = PilotNet(outputs=card.outputs, branches=card.branches)
     try:
         tensors = load_file(str(weights))
     except Exception as e:  # safetensors raises its own error type for truncated or foreign files
@@ -352,23 +406,37 @@ def load_model(model_dir: str | os.PathLike[str]) -> tuple[PilotNet, ModelCard]:
     except RuntimeError as e:
         first = str(e).splitlines()[0]
         raise FileFormatError(
-            weights, f"weights do not fit a PilotNet with {card.outputs} output(s) as {CARD_NAME} says ({first})"
+            weights,
+            f"weights do not fit a PilotNet with {card.outputs} output(s) and {card.branches} branch(es) as {CARD_NAME} says ({first})",
         ) from None
     return model.eval(), card
 
 
+class _AllBranches(torch.nn.Module):
+    """A branched PilotNet as ONNX exports it: every branch's outputs side by side, the driver picks its command's."""
+
+    def __init__(self, model: PilotNet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model.all_branches(x).flatten(1)
+
+
 def export_onnx(model_dir: str | os.PathLike[str]) -> Path:
-    """model.onnx beside the weights: input 'image' uint8 (N, 3, 66, 200), output 'output'."""
+    """model.onnx beside the weights: input 'image' uint8 (N, 3, 66, 200), output 'output' (N, outputs); for a
+    branched model (N, branches · outputs), branch-major: branch b's outputs are columns b · outputs ... (b + 1) · outputs − 1."""
     import warnings
 
     d = Path(model_dir)
-    model, _ = load_model(d)
+    model, card = load_model(d)
+    exported = _AllBranches(model) if card.branches > 1 else model
     x = torch.zeros(1, 3, 66, 200, dtype=torch.uint8)
     tmp = d / ".model.onnx.tmp"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            model,
+            exported,
             (x,),
             str(tmp),
             input_names=["image"],
