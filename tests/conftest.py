@@ -72,7 +72,7 @@ def make_route_log():
                     truth.append(",".join(map(str, [name, *values, *([COMMAND_CODES[command]] if command_column else [])])) + "\n")
                     row += 1
         (folder / "driving_log.csv").write_text("".join(log))
-        header = ",".join([*GROUND_TRUTH_COLUMNS, *(["command"] if command_column else [])]) + "\n"
+        header = ",".join(GROUND_TRUTH_COLUMNS if command_column else [c for c in GROUND_TRUTH_COLUMNS if c != "command"]) + "\n"
         (folder / "ground_truth.csv").write_text(header + "".join(truth))
         return folder
 

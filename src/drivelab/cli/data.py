@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import warnings
 from pathlib import Path
 
 from drivelab.cli.common import add_backend_args, add_world_args, backend_from_args, sim_config_from_args, track_range
+from drivelab.sim.route import TASKS as ROUTE_TASKS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,7 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="drive the expert and record frames in the Udacity simulator's format",
     )
     p.add_argument("out", type=Path, help="recording folder (driving_log.csv, IMG/); rows append if it exists")
-    p.add_argument("--track", type=track_range, required=True, help="track seed(s): 3, 0-4 or 1,5,7")
+    p.add_argument("--track", type=track_range, default=None, help="track seed(s): 3, 0-4 or 1,5,7")
+    p.add_argument("--towns", type=track_range, default=None, help="instead of loops (or beside them): routes through these towns")
+    p.add_argument("--routes", type=track_range, default=None, help="with --towns: route seeds, each driven in every town")
+    p.add_argument("--task", choices=ROUTE_TASKS, default="navigation", help="with --towns: the kind of route (default navigation)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--laps", type=int, default=None, help="laps per track (default 1)")
     g.add_argument("--seconds", type=float, default=None, help="simulated seconds per track instead of laps")
@@ -54,11 +59,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_record(args: argparse.Namespace) -> int:
     from drivelab.driving.record import record
 
+    if args.track is None and args.towns is None:
+        print("drivelab record: give --track A-B (loops) or --towns A-B --routes A-B (routes through towns)", file=sys.stderr)
+        return 2
+    if (args.towns is None) != (args.routes is None):
+        print("drivelab record: --towns and --routes go together", file=sys.stderr)
+        return 2
+    routes = [(t, r, args.task) for t in args.towns for r in args.routes] if args.towns is not None else []
     cameras = tuple(c.strip() for c in args.cameras.split(",") if c.strip())
     laps = None if args.seconds is not None else (args.laps or 1)
     summary = record(
         args.out,
-        args.track,
+        args.track or [],
         laps=laps,
         seconds=args.seconds,
         fps=args.fps,
@@ -70,10 +82,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         seed=args.seed,
         relative_paths=args.relative_paths,
         backend=backend_from_args(args),
+        routes=routes,
     )
     sim_s = sum(d["elapsed_s"] for d in summary["drives"])
+    where = ", ".join(x for x in (f"{len(args.track)} track(s)" if args.track else "", f"{len(routes)} route(s)" if routes else "") if x)
     print(
-        f"recorded {summary['rows']} rows ({sim_s:.0f} s of driving on {len(args.track)} track(s)) to {args.out} "
+        f"recorded {summary['rows']} rows ({sim_s:.0f} s of driving on {where}) to {args.out} "
         f"in {summary['wall_s']:.1f} s, {summary['realtime_factor']:.1f}x real time"
     )
     return 0

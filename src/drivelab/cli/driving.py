@@ -16,6 +16,7 @@ from drivelab.cli.common import (
     sim_config_from_args,
     track_range,
 )
+from drivelab.sim.route import TASKS as ROUTE_TASKS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the summary as JSON")
     p.add_argument("--max-seconds", type=float, default=None, help="stop after this much simulated time")
     p.add_argument("--seed", type=int, default=0, help="seed of the expert's noise")
+    p.add_argument("--town", type=int, default=None, help="drive a route through the town of this seed instead of a loop")
+    p.add_argument("--route", type=int, default=0, help="with --town: the route seed (0-9999 training, >= 10000 held out)")
+    p.add_argument("--task", choices=ROUTE_TASKS, default="navigation", help="with --town: the kind of route (default navigation)")
     add_world_args(p)
     p.set_defaults(handler=cmd_drive)
 
@@ -63,8 +67,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --scenario: the scenario seeds, each driven on every track (default 10000-10004, held out)",
     )
     p.add_argument("--agv-json", type=Path, default=None, help="with --scenario: write the obstacle figures of every run as JSON")
+    g = p.add_argument_group("navigation benchmark (CARLA CoRL2017-style routes through towns)")
+    g.add_argument("--towns", type=seed_range, default=None, metavar="A-B", help="drive routes through these towns instead of loops")
+    g.add_argument(
+        "--routes", type=seed_range, default=None, metavar="A-B", help="with --towns: route seeds, per task and town (default 10000-10004)"
+    )
+    g.add_argument(
+        "--tasks", type=_task_list, default=None, metavar="T,..", help=f"with --towns: tasks among {', '.join(ROUTE_TASKS)} (default all)"
+    )
     add_world_args(p)
     p.set_defaults(handler=cmd_evaluate)
+
+
+def _task_list(text: str) -> list[str]:
+    tasks = [t.strip() for t in text.split(",") if t.strip()]
+    for t in tasks:
+        if t not in ROUTE_TASKS:
+            raise argparse.ArgumentTypeError(f"unknown task {t!r}; the tasks are {', '.join(ROUTE_TASKS)}")
+    return tasks
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
@@ -78,7 +98,15 @@ def cmd_drive(args: argparse.Namespace) -> int:
         return 2
     if args.driver == "expert":
         which = "expert"
-    sim = Simulator(args.track, sim_config_from_args(args))
+    cfg = sim_config_from_args(args)
+    if args.town is not None:
+        from drivelab.sim.route import sample_route
+        from drivelab.sim.simulator import load_world
+
+        route = sample_route(load_world(args.town, cfg.town, cfg.world).town, args.route, args.task)
+        sim = Simulator(args.town, cfg, route=route)
+    else:
+        sim = Simulator(args.track, cfg)
     if which == "expert":
         pilot = ExpertPilot(ExpertConfig(speed_mph=args.speed or 20.0, noise_std=args.noise), seed=args.seed)
     else:
@@ -91,8 +119,15 @@ def cmd_drive(args: argparse.Namespace) -> int:
     else:
         parts = [ExpertLabelPart(), VideoPart(args.video)] if args.video else []
     result = drive(sim, pilot, laps=args.laps, max_seconds=args.max_seconds, parts=parts)
-    laps = ", ".join(f"{t:.1f} s" for t in result.lap_times_s) or "none completed"
-    print(f"track {result.track} ({sim.track.length_m:.0f} m), {result.pilot}: lap times {laps}")
+    if sim.planned_route is not None:
+        outcome = "reached the goal" if result.goal_reached else f"did not reach the goal ({100 * result.route_completion:.1f} % of it)"
+        print(
+            f"town {args.town} route {args.route} ({args.task}, {result.route_length_m:.0f} m), {result.pilot}: {outcome} in "
+            f"{result.elapsed_s:.1f} s, {result.interventions} interventions, {result.wrong_turns} wrong turns"
+        )
+    else:
+        laps = ", ".join(f"{t:.1f} s" for t in result.lap_times_s) or "none completed"
+        print(f"track {result.track} ({sim.track.length_m:.0f} m), {result.pilot}: lap times {laps}")
     print(
         f"  mean |d| {result.mean_abs_offset_m:.3f} m, max |d| {result.max_abs_offset_m:.3f} m, "
         f"mean speed {result.mean_speed_mph:.1f} mph, off-road steps {result.off_road_steps}, collision steps {result.collision_steps}"
@@ -116,6 +151,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         names.append(reference)
     specs = [pilot_spec(n, options) for n in names]
     cfg = sim_config_from_args(args)
+    if args.towns is not None:
+        if args.scenario is not None or args.laps != 1 or args.obstacles:
+            print("drivelab evaluate: --towns drives each route once to its goal; drop --scenario, --laps and --obstacles", file=sys.stderr)
+            return 2
+        return _evaluate_routes(args, specs, cfg)
+    if args.routes is not None or args.tasks is not None:
+        print("drivelab evaluate: --routes and --tasks need --towns A-B", file=sys.stderr)
+        return 2
     if args.scenario is not None:
         if args.laps != 1 or args.obstacles:
             print(
@@ -137,6 +180,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             plot_trajectory(runs, args.plots / f"trajectory_track{runs[0].track}.png", cfg)
         plot_summary(evals, args.plots / "summary.png")
         print(f"plots: {args.plots}/summary.png and {len(args.tracks)} trajectory plots")
+    return 0
+
+
+def _evaluate_routes(args: argparse.Namespace, specs: list, cfg: object) -> int:
+    from drivelab._io import atomic_write_text
+    from drivelab.driving.navigation import evaluate_routes, navigation_table, plot_routes
+
+    routes = args.routes if args.routes is not None else list(range(10000, 10005))
+    tasks = args.tasks or list(ROUTE_TASKS)
+    evals = evaluate_routes(specs, args.towns, routes, tasks, cfg, max_seconds=args.max_seconds, backend=backend_from_args(args))  # type: ignore[arg-type]
+    print(f"{len(args.towns)} towns x {len(tasks)} tasks x {len(routes)} routes; success = the goal reached with no intervention")
+    print(navigation_table(evals))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        doc = {"towns": list(args.towns), "routes": list(routes), "pilots": [e.to_json() for e in evals]}
+        atomic_write_text(args.json, json.dumps(doc, indent=2))
+    if args.plots:
+        args.plots.mkdir(parents=True, exist_ok=True)
+        plot_routes(evals, args.plots / "routes.png", cfg)  # type: ignore[arg-type]
+        print(f"plots: {args.plots}/routes.png")
     return 0
 
 

@@ -24,7 +24,7 @@ from datetime import datetime
 from pathlib import Path
 
 from drivelab._io import atomic_write_text
-from drivelab.data.record import image_prefix, open_for_append, start_clock
+from drivelab.data.record import image_prefix, open_for_append, require_header, start_clock
 from drivelab.data.udacity import (
     GROUND_TRUTH_COLUMNS,
     GROUND_TRUTH_NAME,
@@ -103,6 +103,8 @@ def append_recording(
     log = _read_rows(src / LOG_NAME, header=False)
     gt = _read_rows(src / GROUND_TRUTH_NAME, header=True)
     ob = _read_rows(src / OBSTACLES_NAME, header=True) if (src / OBSTACLES_NAME).is_file() else None
+    for name, columns in ((GROUND_TRUTH_NAME, GROUND_TRUTH_COLUMNS), (OBSTACLES_NAME, OBSTACLE_COLUMNS)):
+        require_header(dst / name, ",".join(columns))  # before anything moves
 
     clock = start_clock(dst, clock_start)
     shift = clock - _started(src / META_NAME, entries[0], 0)  # whole milliseconds: names move exactly

@@ -27,6 +27,7 @@ import numpy as np
 
 from drivelab._io import atomic_write_bytes, atomic_write_text
 from drivelab.data.udacity import (
+    COMMAND_CODES,
     GROUND_TRUTH_COLUMNS,
     GROUND_TRUTH_NAME,
     IMG_DIR,
@@ -39,6 +40,7 @@ from drivelab.data.udacity import (
     image_name,
     stamp_of,
 )
+from drivelab.errors import FileFormatError
 from drivelab.sim.avoidance import nearest_in_path
 from drivelab.sim.simulator import SIM_VERSION, GroundTruth, Simulator
 from drivelab.types import MPH_TO_MPS, Controls
@@ -62,9 +64,24 @@ def drop_partial_row(path: Path) -> None:
             f.truncate(data.rfind(b"\n") + 1)
 
 
-def open_for_append(path: Path, header: str | None) -> TextIO:
-    """A CSV opened to append rows: a partial last row (a killed run) dropped, ``header`` written if the file is new."""
+def require_header(path: Path, header: str) -> None:
+    """A drivelab CSV that exists must have ``header``: rows of other columns would be unreadable under it."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    with open(path, encoding="utf-8", newline="") as f:
+        found = f.readline().rstrip("\r\n")
+    if found != header:
+        raise FileFormatError(path, f"its columns are {found!r}, and this drivelab writes {header!r}: record into a new folder")
+
+
+def open_for_append(path: Path, header: str | None, same_header: bool = False) -> TextIO:
+    """A CSV opened to append rows: a partial last row (a killed run) dropped, ``header`` written if the file is new.
+
+    ``same_header``: a file that exists must have that header (drivelab's own files: rows of other columns would be
+    unreadable under it)."""
     new = not path.exists() or path.stat().st_size == 0
+    if same_header and header is not None:
+        require_header(path, header)
     drop_partial_row(path)
     f = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115 - closed by the recorder
     if header is not None and new:
@@ -124,8 +141,9 @@ class Recorder:
         self.cameras, self.fps, self.quality = tuple(cameras), fps, int(jpeg_quality)
         # the simulator writes absolute paths; relative ones (IMG/...) are like Udacity's sample data
         self._img_prefix = image_prefix(self.out, relative_paths)
+        # the ground truth first: an old file is refused before anything is written
+        self._gt = open_for_append(self.out / GROUND_TRUTH_NAME, ",".join(GROUND_TRUTH_COLUMNS), same_header=True)
         self._log = open_for_append(self.out / LOG_NAME, "center,left,right,steering,throttle,brake,speed" if header else None)
-        self._gt = open_for_append(self.out / GROUND_TRUTH_NAME, ",".join(GROUND_TRUTH_COLUMNS))
         # file names carry a clock that advances with simulated time, so they are unique per frame
         # even though the simulator runs far faster than real time; appended recordings start later
         self._clock = start_clock(self.out, clock_start or datetime.now().replace(microsecond=0))
@@ -192,6 +210,7 @@ class Recorder:
             fmt(gt.yaw_rad),
             fmt(gt.speed_mps),
             fmt(executed.steering),
+            str(COMMAND_CODES[gt.command]),
         ]
         ob_row = self._obstacle_row(sim, gt, gt_row[0]) if sim.scenario.obstacles else None
         self._queue.put((frames, names, log_row, gt_row, ob_row))
@@ -199,7 +218,7 @@ class Recorder:
     def _obstacle_row(self, sim: Simulator, gt: GroundTruth, center: str) -> list[str]:
         """The label of the nearest in-path obstacle (ground truth) for ``obstacles.csv``; the file is created on first use."""
         if self._obstacles is None:
-            self._obstacles = open_for_append(self.out / OBSTACLES_NAME, ",".join(OBSTACLE_COLUMNS))
+            self._obstacles = open_for_append(self.out / OBSTACLES_NAME, ",".join(OBSTACLE_COLUMNS), same_header=True)
         o = nearest_in_path(sim.track, sim.scenario, gt, sim.config.vehicle)
         head = [
             center,

@@ -41,6 +41,7 @@ GROUND_TRUTH_COLUMNS = (
     "yaw_rad",
     "speed_mps",
     "executed_steering",
+    "command",
 )
 #: a route's high-level command as ``ground_truth.csv`` writes it: CARLA 0.8's codes (2 on a loop)
 COMMAND_CODES = {"follow": 2, "left": 3, "right": 4, "straight": 5}

@@ -24,8 +24,9 @@ from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import DriveResult, Part, drive
 from drivelab.driving.scenario_metrics import ScenarioRun, run_scenario
 from drivelab.driving.warning import ObstacleEstimator, WarningConfig
+from drivelab.sim.route import sample_route
 from drivelab.sim.scenario import ScenarioConfig
-from drivelab.sim.simulator import SimConfig, Simulator
+from drivelab.sim.simulator import SimConfig, Simulator, load_world
 from drivelab.sim.track import Track
 from drivelab.types import MPH_TO_MPS, Pilot
 
@@ -89,7 +90,9 @@ class PartRecipe(Protocol):
 class Episode:
     """One drive. Without ``scenario`` it drives ``laps`` laps (or ``max_seconds``) under ``rule``; with a named
     ``scenario`` it drives that scenario's route with ``scenario_seed`` under the scenario rule, warned by the
-    ``estimator`` (ground truth when None), and is scored by the scenario metrics."""
+    ``estimator`` (ground truth when None), and is scored by the scenario metrics. With a ``route`` seed, ``track``
+    is a town's seed and the drive goes from the route's start to its goal (a route of ``task``: see
+    :func:`drivelab.sim.route.sample_route`)."""
 
     pilot: PilotRecipe
     track: int
@@ -106,10 +109,14 @@ class Episode:
     parts: tuple[PartRecipe, ...] = ()
     obstacles: ScenarioConfig | None = None  #: a drive without ``scenario``: these obstacles (replacing the world's), unscored
     geometry: Track | None = field(default=None, compare=False)  #: a road of its own instead of the seed's (a circle in tests)
+    route: int | None = None  #: a route seed in town ``track`` (None: a loop)
+    task: str = "navigation"  #: the kind of route (straight, one_turn, navigation)
 
     def __post_init__(self) -> None:
         if self.scenario is not None and self.obstacles is not None:
             raise ValueError("an episode drives a scored scenario or plain obstacles, not both")
+        if self.route is not None and (self.scenario is not None or self.geometry is not None):
+            raise ValueError("a route episode drives its route through its town, without a named scenario or a road of its own")
 
     @property
     def label(self) -> str:
@@ -155,6 +162,17 @@ class EpisodeRunner:
             self._sim, self._sim_key = Simulator(track, sim_config, track=geometry), key
         return self._sim
 
+    def route_simulator(self, town: int, route_seed: int, task: str, sim_config: SimConfig | None) -> Simulator:
+        """The simulator of a town, driving the route of ``route_seed`` (one simulator per town, its route switched)."""
+        config = sim_config or SimConfig()
+        route = sample_route(load_world(town, config.town, config.world).town, route_seed, task)  # type: ignore[arg-type]
+        key = ("town", town, sim_config)
+        if self._sim is None or self._sim_key != key:
+            self._sim, self._sim_key = Simulator(town, sim_config, route=route), key
+        else:
+            self._sim.set_route(route)
+        return self._sim
+
     def pilot(self, recipe: PilotRecipe) -> Pilot:
         if not getattr(recipe, "kept", True):  # cheap to build and one per episode (a seeded expert): not kept
             return recipe.build()
@@ -176,7 +194,10 @@ class EpisodeRunner:
 
     def run(self, episode: Episode, index: int = 0, progress: bool = False) -> EpisodeResult:
         wall = time.perf_counter()
-        sim = self.simulator(episode.track, episode.sim_config, episode.geometry)
+        if episode.route is not None:
+            sim = self.route_simulator(episode.track, episode.route, episode.task, episode.sim_config)
+        else:
+            sim = self.simulator(episode.track, episode.sim_config, episode.geometry)
         pilot = self.pilot(episode.pilot)
         pilot.name = episode.label
         context = EpisodeContext(index, self.portable, self._scratch_dir)
@@ -244,7 +265,9 @@ def pilot_key(recipe: PilotRecipe) -> Any:
 def track_major(episodes: Sequence[Episode]) -> list[int]:
     """An order of the episodes that keeps each track's (and world's) episodes together, so a runner builds each
     simulator once; stable, in order of first appearance."""
-    first: dict[tuple[int, SimConfig | None], int] = {}
+    first: dict[tuple[int, SimConfig | None, bool], int] = {}
     for i, e in enumerate(episodes):
-        first.setdefault((e.track, e.sim_config), i)
-    return sorted(range(len(episodes)), key=lambda i: (first[(episodes[i].track, episodes[i].sim_config)], i))
+        first.setdefault((e.track, e.sim_config, e.route is not None), i)
+    return sorted(
+        range(len(episodes)), key=lambda i: (first[(episodes[i].track, episodes[i].sim_config, episodes[i].route is not None)], i)
+    )

@@ -89,6 +89,20 @@ class DriveResult:
     trajectory_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32), repr=False)
     offsets_m: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32), repr=False)
     intervention_xy: list[tuple[float, float]] = field(default_factory=list, repr=False)
+    route_length_m: float = 0.0  #: on a route: its length as planned (0 on a loop)
+    route_done_m: float = 0.0  #: on a route: how much of it was driven (planned length minus what was left at the end)
+    goal_reached: bool = False
+    wrong_turns: int = 0
+
+    @property
+    def route_completion(self) -> float:
+        """The fraction of the route driven (1.0 at the goal; 0.0 on a loop)."""
+        return min(max(self.route_done_m / self.route_length_m, 0.0), 1.0) if self.route_length_m > 0 else 0.0
+
+    @property
+    def success(self) -> bool:
+        """A route driven to its goal with no intervention (CARLA's success)."""
+        return self.goal_reached and self.interventions == 0
 
     @property
     def autonomy_pct(self) -> float:
@@ -119,6 +133,14 @@ class DriveResult:
         )
         out = {k: getattr(self, k) for k in keys}
         out["autonomy_pct"] = self.autonomy_pct
+        if self.route_length_m > 0:
+            out.update(
+                route_length_m=self.route_length_m,
+                route_completion=self.route_completion,
+                goal_reached=self.goal_reached,
+                wrong_turns=self.wrong_turns,
+                success=self.success,
+            )
         return out
 
 
@@ -198,6 +220,7 @@ class DriveLoop:
             track=sim.track,
             scenario=sim.scenario,
             vehicle=sim.config.vehicle,
+            command=gt.command,
         )
 
     def set_intervention(self, rule: InterventionRule | None) -> None:
@@ -289,7 +312,16 @@ class DriveLoop:
             trajectory_xy=np.array(self._xy, np.float32).reshape(-1, 2),
             offsets_m=off.astype(np.float32),
             intervention_xy=list(self.intervention_xy),
+            **self._route_figures(),
         )
+
+    def _route_figures(self) -> dict[str, object]:
+        sim = self.sim
+        if sim.planned_route is None:
+            return {}
+        planned = sim.planned_route.goal_s_m - sim.planned_route.start_s_m
+        left = max(sim.route_remaining_m, 0.0)
+        return dict(route_length_m=planned, route_done_m=planned - left, goal_reached=sim.goal_reached, wrong_turns=sim.wrong_turns)
 
 
 def drive(
@@ -305,7 +337,7 @@ def drive(
     until_progress_m: float | None = None,
 ) -> DriveResult:
     """Drive ``laps`` laps, or until ``max_seconds`` (``laps=None``: for that long), or until the car has driven
-    ``until_progress_m`` along the track (a route's end).
+    ``until_progress_m`` along the track (a scenario's end), or, on a simulator's route, until the car reaches its goal.
 
     With an ``intervention`` rule, a safety driver puts the car back on the lane center whenever
     the rule triggers, and the drive goes on (NVIDIA's evaluation protocol). ``scenario``
@@ -318,23 +350,29 @@ def drive(
         laps = 1 << 30
     elif laps < 1:
         raise ValueError(f"laps must be >= 1, got {laps}")
+    on_route = sim.route is not None
+    if on_route:
+        laps = 1 << 30
     if max_seconds is None:
-        max_seconds = laps * tr.length_m / 2.0 + 30.0  # a car slower than 2 m/s on average is stuck
+        # a car slower than 2 m/s on average is stuck
+        max_seconds = (sim.route_remaining_m if on_route else laps * tr.length_m) / 2.0 + 30.0
     max_steps = int(math.ceil(max_seconds / sim.config.dt_s))
-    by_time = laps >= 1 << 30
+    by_time = laps >= 1 << 30 and not on_route
     loop = DriveLoop(sim, pilot, parts, intervention, start_s_m, scenario)
     bar = tqdm(
-        total=round(max_seconds) if by_time else round(laps * tr.length_m),
+        total=round(max_seconds) if by_time else round(sim.route_remaining_m if on_route else laps * tr.length_m),
         unit="s" if by_time else "m",
-        desc=f"{pilot.name} track {sim.track_seed}",
+        desc=f"{pilot.name} {'town' if on_route else 'track'} {sim.track_seed}",
         disable=not progress,
         leave=False,
         mininterval=0.2 if sys.stderr.isatty() else 10.0,
     )
     try:
         while loop.index < max_steps and loop.gt.lap < laps and (until_progress_m is None or loop.gt.progress_m < until_progress_m):
+            if on_route and sim.goal_reached:
+                break
             loop.step()
-            done = loop.gt.time_s if by_time else min(loop.gt.progress_m, laps * tr.length_m)
+            done = loop.gt.time_s if by_time else min(loop.gt.progress_m, bar.total)
             bar.update(max(0, round(done) - bar.n))
     finally:
         bar.close()

@@ -111,7 +111,7 @@ class VideoPart(BasePart):
     def start(self, sim: Simulator) -> None:
         # left to right as seen from the car
         self._names = tuple(self._wanted or [n for n in ("left", "center", "right") if n in sim.cameras] or sim.camera_names)
-        self._minimap = track_minimap(sim.world, 240)
+        self._minimap = track_minimap(sim.world, 240, route_xy=_route_xy(sim))
         self._trail = []
 
     def cameras(self, index: int, time_s: float) -> tuple[str, ...]:
@@ -134,12 +134,15 @@ class VideoPart(BasePart):
             from drivelab.driving.warning import draw_fields
 
             topdown = draw_fields(topdown, 50.0, sim.config.vehicle, gt.speed_mps, self.warning)
+        where = f"town {sim.track_seed}  to goal {sim.route_remaining_m:5.0f} m" if sim.route is not None else f"track {sim.track_seed}"
         lines = [
-            f"track {sim.track_seed}  t {gt.time_s:6.1f} s  lap {gt.lap}",
+            f"{where}  t {gt.time_s:6.1f} s" + ("" if sim.route is not None else f"  lap {gt.lap}"),
             f"speed {gt.speed_mps / MPH_TO_MPS:5.1f} mph",
             f"offset d {gt.lateral_offset_m:+.2f} m",
             f"heading err {math.degrees(gt.heading_error_rad):+.1f} deg",
         ]
+        if sim.route is not None:
+            lines.append(f"command {gt.command.upper()}" + (f"  wrong turns {gt.wrong_turns}" if gt.wrong_turns else ""))
         if step.intervention:
             lines.append("INTERVENTION")
         if self.warning is not None:
@@ -156,6 +159,15 @@ class VideoPart(BasePart):
 
     def close(self) -> None:
         self.writer.close()
+
+
+def _route_xy(sim: Simulator) -> np.ndarray | None:
+    """The lane center of the simulator's route from its start to its goal (None: a loop)."""
+    route = sim.route
+    if route is None:
+        return None
+    s = np.append(np.arange(route.start_s_m, route.goal_s_m, 2.0), route.goal_s_m)
+    return route.track.point_at(s, route.track.lane_offset_m)
 
 
 class RecorderPart(BasePart):

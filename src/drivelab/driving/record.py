@@ -114,20 +114,28 @@ def record(
     clock_start: datetime | None = None,
     relative_paths: bool = False,
     backend: Backend | None = None,
+    routes: Sequence[tuple[int, int, str]] = (),
 ) -> dict:
-    """Drive the expert (noise seed ``seed + k`` on the k-th track) on each track and append the frames to ``out_dir``,
-    on ``backend`` (default: in this process). Returns a summary."""
+    """Drive the expert (noise seed ``seed + k`` on the k-th drive) on each track, then on each route (town seed, route
+    seed, task: from its start to its goal), and append the frames to ``out_dir``, on ``backend`` (default: in this
+    process). Returns a summary."""
     cfg = sim_config or SimConfig()
     select_cameras(cfg.cameras, list(cameras))  # unknown names fail before anything is written
     if fps > 1 / cfg.dt_s + 1e-9:
         cfg = replace(cfg, dt_s=1.0 / fps)
     wall = time.perf_counter()
     episodes = []
-    for k, track in enumerate(tracks):
+    drives: list[tuple[int, int | None, str]] = [(t, None, "") for t in tracks] + [tuple(r) for r in routes]  # type: ignore[misc]
+    for k, (track, route, task) in enumerate(drives):
         settings = {"laps": laps, "seconds": seconds, "noise_std": noise_std, "speed_mph": speed_mph, "seed": seed + k}
+        if route is not None:
+            settings = {"route": route, "task": task, "noise_std": noise_std, "speed_mph": speed_mph, "seed": seed + k}
         recipe = RecordingRecipe(tuple(cameras), fps, tuple(settings.items()))
         pilot = ExpertSpec(ExpertConfig(speed_mph=speed_mph, noise_std=noise_std), seed=seed + k)
-        episodes.append(Episode(pilot, track, sim_config=cfg, laps=laps, max_seconds=seconds, parts=(recipe,)))
+        if route is None:
+            episodes.append(Episode(pilot, track, sim_config=cfg, laps=laps, max_seconds=seconds, parts=(recipe,)))
+        else:
+            episodes.append(Episode(pilot, track, sim_config=cfg, parts=(recipe,), route=route, task=task))
     results, rows = record_episodes(
         out_dir, episodes, backend, clock_start=clock_start, header=header, relative_paths=relative_paths, progress=progress
     )

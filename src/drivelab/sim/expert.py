@@ -62,13 +62,15 @@ class ExpertDriver:
         tr = track
         k_lane = tr.curvature_inv_m / (1.0 - tr.curvature_inv_m * tr.lane_offset_m)
         self._k_lane = k_lane.tolist()
-        # the sharpest bend within the preview distance ahead of each sample (circular sliding max)
+        # the sharpest bend within the preview distance ahead of each sample (a sliding max, circular on a loop; an open
+        # route's end looks at its last sample)
         n_ahead = max(int(self.config.speed_mph * MPH_TO_MPS * self.config.preview_s / tr.spacing_m), 1)
         ak = np.abs(k_lane)
         env = ak.copy()
         shift = 1
         while shift <= n_ahead:  # doubling trick: max over [i, i + 2^j) in log steps
-            env = np.maximum(env, np.roll(env, -shift))
+            ahead = np.roll(env, -shift) if tr.closed else np.append(env[shift:], np.full(min(shift, len(env)), env[-1]))[: len(env)]
+            env = np.maximum(env, ahead)
             shift *= 2
         self._k_ahead = env.tolist()
         self.reset()
@@ -80,11 +82,21 @@ class ExpertDriver:
     def target_speed_mps(self, gt: GroundTruth) -> float:
         cfg = self.config
         v_set = cfg.speed_mph * MPH_TO_MPS
-        k = self._k_ahead[int(gt.s_m / self.track.spacing_m) % self.track.n]
+        k = self._k_ahead[self._index(gt.s_m)]
         return min(v_set, math.sqrt(cfg.max_lateral_accel_mps2 / max(k, 1e-6)))
+
+    def _index(self, s_m: float) -> int:
+        tr = self.track
+        i = int(s_m / tr.spacing_m)
+        return i % tr.n if tr.closed else min(max(i, 0), tr.n - 1)
 
     def _lane_curvature(self, s_m: float) -> float:
         tr = self.track
+        if not tr.closed:
+            f = min(max(s_m / tr.spacing_m, 0.0), tr.n - 1.0)
+            i = min(int(f), tr.n - 2)
+            t = f - i
+            return self._k_lane[i] * (1 - t) + self._k_lane[i + 1] * t
         f = (s_m % tr.length_m) / tr.spacing_m
         i = int(f) % tr.n
         t = f - int(f)

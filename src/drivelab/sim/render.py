@@ -210,13 +210,28 @@ def _rect(xy: tuple[float, float] | np.ndarray, yaw: float, hl: float, hw: float
     return np.array([p + ex * hl + ey * hw, p + ex * hl - ey * hw, p - ex * hl - ey * hw, p - ex * hl + ey * hw])
 
 
-def track_minimap(world: World, size_px: int = 120, margin_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """A small whole-track map and the 2x3 affine from world metres to its pixels."""
-    tr = world.track
-    lo, hi = tr.xy.min(axis=0), tr.xy.max(axis=0)
+def track_minimap(
+    world: World, size_px: int = 120, margin_px: int = 6, route_xy: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A small map of the whole loop or town (``route_xy``: a route drawn over it) and the 2x3 affine from world metres
+    to its pixels."""
+    roads = world.roads
+    lo = np.min([r.xy.min(axis=0) for r in roads], axis=0)
+    hi = np.max([r.xy.max(axis=0) for r in roads], axis=0)
     scale = (size_px - 2 * margin_px) / max(hi - lo)
     a = np.array([[scale, 0, margin_px - lo[0] * scale], [0, -scale, size_px - margin_px + lo[1] * scale]])
     img = np.full((size_px, size_px, 3), 30, np.uint8)
-    pts = np.round((np.c_[tr.xy, np.ones(tr.n)] @ a.T) * 16).astype(np.int32)
-    cv2.polylines(img, [pts], True, (200, 200, 200), 2, cv2.LINE_AA, shift=4)
+
+    def px(xy: np.ndarray) -> np.ndarray:
+        return np.round((np.c_[xy, np.ones(len(xy))] @ a.T) * 16).astype(np.int32)
+
+    for r in roads:
+        cv2.polylines(img, [px(r.xy)], r.closed, (200, 200, 200), 2, cv2.LINE_AA, shift=4)
+    if world.town is not None:
+        for j in world.town.junctions.values():
+            cv2.fillPoly(img, [px(j.polygon)], (200, 200, 200), cv2.LINE_AA, shift=4)
+    if route_xy is not None and len(route_xy) > 1:
+        cv2.polylines(img, [px(route_xy)], False, (60, 160, 255), 2, cv2.LINE_AA, shift=4)
+        g = px(route_xy[-1:])[0] / 16
+        cv2.circle(img, (int(g[0]), int(g[1])), 4, (60, 220, 90), -1, cv2.LINE_AA)
     return img, a

@@ -1,7 +1,10 @@
 """The simulator: a track, a world, a car and a camera rig, stepped at a fixed rate.
 
 It knows nothing of learning: it takes controls (throttle, steering, brake), advances the
-car, reports ground truth and renders camera frames on request.
+car, reports ground truth and renders camera frames on request. The car follows either a
+closed track (a loop) or a route through a town; on a route, a car that takes another lane
+than the route's at a junction has made a wrong turn, and the route is planned again from
+where it is to the same goal.
 """
 
 from __future__ import annotations
@@ -15,11 +18,13 @@ import numpy as np
 from drivelab import _validate as v
 from drivelab.sim.camera import Camera, CameraConfig, select_cameras, udacity_rig, validate_rig
 from drivelab.sim.render import CameraRenderer, TopDownRenderer
+from drivelab.sim.route import Route, replan
 from drivelab.sim.scenario import Scenario, ScenarioConfig, scenario_objects, scenario_poses
 from drivelab.sim.scene import SceneMesh
+from drivelab.sim.town import Town, TownConfig
 from drivelab.sim.track import Track, TrackConfig
 from drivelab.sim.vehicle import Vehicle, VehicleConfig
-from drivelab.sim.world import World, WorldConfig, WorldObjects, build_world
+from drivelab.sim.world import World, WorldConfig, WorldObjects, build_town_world, build_world
 
 SIM_VERSION = "0.2.0"  #: 0.2: obstacles are a per-episode scenario layer (placed by their own seeded generators)
 
@@ -27,6 +32,7 @@ SIM_VERSION = "0.2.0"  #: 0.2: obstacles are a per-episode scenario layer (place
 @dataclass(frozen=True)
 class SimConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
+    town: TownConfig = field(default_factory=TownConfig)  #: the towns of routes
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     cameras: tuple[CameraConfig, ...] = field(default_factory=udacity_rig)
@@ -59,6 +65,8 @@ class GroundTruth:
     throttle: float
     brake: float
     collision_index: int = -1  #: index in ``sim.scenario.obstacles`` of the obstacle the body overlaps (-1: none)
+    command: str = "follow"  #: on a route, what to do at the next junction (CARLA's: follow, left, right, straight)
+    wrong_turns: int = 0  #: on a route, junctions left by another lane than the route's since reset
 
     def as_dict(self) -> dict[str, float | int | bool]:
         return dict(self.__dict__)
@@ -68,13 +76,17 @@ _WORLD_CACHE: OrderedDict[tuple, World] = OrderedDict()
 _WORLD_CACHE_SIZE = 2
 
 
-def load_world(seed: int, track_config: TrackConfig, world_config: WorldConfig) -> World:
-    """Build (or reuse) the world of a track seed; the last few stay cached since a build takes ~1 s."""
+def load_world(seed: int, track_config: TrackConfig | TownConfig, world_config: WorldConfig) -> World:
+    """Build (or reuse) the world of a track seed, or of a town seed with a ``TownConfig``; the last few stay cached since
+    a build takes ~1 s."""
     key = (int(seed), track_config, world_config)
     if key in _WORLD_CACHE:
         _WORLD_CACHE.move_to_end(key)
         return _WORLD_CACHE[key]
-    world = build_world(Track.generate(int(seed), track_config), world_config)
+    if isinstance(track_config, TownConfig):
+        world = build_town_world(Town.generate(int(seed), track_config), world_config)
+    else:
+        world = build_world(Track.generate(int(seed), track_config), world_config)
     _WORLD_CACHE[key] = world
     while len(_WORLD_CACHE) > _WORLD_CACHE_SIZE:
         _WORLD_CACHE.popitem(last=False)
@@ -88,18 +100,28 @@ class Simulator:
         config: SimConfig | None = None,
         track: Track | None = None,
         scenario: Scenario | ScenarioConfig | None = None,
+        route: Route | None = None,
     ) -> None:
-        """The simulator of track ``track_seed``; or of a given ``track`` (e.g. :meth:`Track.circle`).
+        """The simulator of track ``track_seed``; or of a given ``track`` (e.g. :meth:`Track.circle`); or, with a
+        ``route`` (``track_seed`` is then its town's seed), of that route through its town.
 
         ``scenario``: the obstacles on the road (default: ``config.scenario`` built for this track).
         """
         self.config = config or SimConfig()
         self.track_seed = int(track_seed)
-        if track is not None:
-            self.world = build_world(track, self.config.world)
+        self.planned_route = self.route = route
+        if route is not None:
+            if route.town_seed != self.track_seed:
+                raise ValueError(f"the route is in town {route.town_seed}, not in town {self.track_seed}")
+            self.world = load_world(self.track_seed, self.config.town, self.config.world)
+            self.track = route.track
         else:
-            self.world = load_world(self.track_seed, self.config.track, self.config.world)
-        self.track = self.world.track
+            self.world = (
+                build_world(track, self.config.world)
+                if track is not None
+                else load_world(self.track_seed, self.config.track, self.config.world)
+            )
+            self.track = self.world.track
         self.cameras = {c.name: Camera(c) for c in self.config.cameras}
         mesh = SceneMesh(self.world.objects, self.world.sun_dir)
         self._renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
@@ -109,6 +131,15 @@ class Simulator:
         self._static_grid = _object_grid(self.world.objects.xy, self._static[2] + self._car_reach_m)
         self.set_scenario(scenario if scenario is not None else self.config.scenario)
         self.reset()
+
+    def set_route(self, route: Route) -> GroundTruth:
+        """Drive ``route`` from now on (a route in this simulator's town; the world and the cameras stay), reset to its
+        start."""
+        if self.planned_route is None or route.town_seed != self.track_seed:
+            raise ValueError(f"set_route takes a route in this simulator's town ({self.track_seed}), got town {route.town_seed}")
+        self.planned_route = self.route = route
+        self.track = route.track
+        return self.reset()
 
     # --- scenario: the dynamic layer ----------------------------------------------------------
     def set_scenario(self, scenario: Scenario | ScenarioConfig | None) -> Scenario:
@@ -158,7 +189,11 @@ class Simulator:
         speed_mps: float = 0.0,
         scenario: Scenario | ScenarioConfig | None = None,
     ) -> GroundTruth:
-        """Put the car on the lane at arc length ``s_m`` (at rest by default); a ``scenario`` replaces the obstacles."""
+        """Put the car on the lane at arc length ``s_m`` (at rest by default); a ``scenario`` replaces the obstacles.
+
+        On a route, ``s_m`` is along the route as planned (a wrong turn's new plan is forgotten)."""
+        if self.planned_route is not None:
+            self.route, self.track = self.planned_route, self.planned_route.track
         if scenario is not None:
             self.set_scenario(scenario)
         elif self.scenario.moving:
@@ -169,8 +204,20 @@ class Simulator:
         self._hint = None
         self._s_prev = None
         self._progress = 0.0
+        self.wrong_turns = 0
         self.ground_truth = self._measure()
         return self.ground_truth
+
+    @property
+    def route_remaining_m(self) -> float:
+        """On a route: the distance along the (current) route from the car to the goal; inf on a loop."""
+        if self.route is None:
+            return math.inf
+        return self.route.goal_s_m - self.ground_truth.s_m
+
+    @property
+    def goal_reached(self) -> bool:
+        return self.route is not None and self.route_remaining_m <= 0.0
 
     def place_on_lane_center(self, max_advance_m: float = 40.0) -> GroundTruth:
         """Put the car back on the lane center, aligned with the lane (a safety driver's intervention).
@@ -203,15 +250,23 @@ class Simulator:
     def _measure(self, keep_progress: bool = False) -> GroundTruth:
         st, tr = self.vehicle.state, self.track
         i, s, road_off, heading, k = tr.project_point(st.x_m, st.y_m, self._hint)
+        if self.route is not None and abs(road_off - tr.lane_offset_m) > _WRONG_TURN_CHECK_M and self._took_another_lane():
+            tr = self.track  # planned again from the lane the car is on
+            i, s, road_off, heading, k = tr.project_point(st.x_m, st.y_m)
+            self._s_prev = None  # progress goes on from the new route's arc length
         self._hint = i
-        half = tr.road_half_width_m
-        off_road = False
-        for wx, wy in self.vehicle.wheels():
-            if abs(tr.project_point(wx, wy, i)[2]) > half:
-                off_road = True
-                break
+        if self.route is not None:
+            off_road = not self.world.on_road(self.vehicle.wheels())
+        else:
+            half = tr.road_half_width_m
+            off_road = False
+            for wx, wy in self.vehicle.wheels():
+                if abs(tr.project_point(wx, wy, i)[2]) > half:
+                    off_road = True
+                    break
         if self._s_prev is not None and not keep_progress:
-            self._progress += (s - self._s_prev + tr.length_m / 2) % tr.length_m - tr.length_m / 2
+            ds = s - self._s_prev
+            self._progress += (ds + tr.length_m / 2) % tr.length_m - tr.length_m / 2 if tr.closed else ds
         self._s_prev = s
         hit = self._obstacle_hit()
         collision = hit >= 0 or self._hits_static()
@@ -226,14 +281,32 @@ class Simulator:
             lane_curvature_inv_m=float(k / (1.0 - k * tr.lane_offset_m)),
             s_m=s,
             progress_m=self._progress,
-            lap=int(math.floor(self._progress / tr.length_m)) if self._progress > 0 else 0,
+            lap=int(math.floor(self._progress / tr.length_m)) if self._progress > 0 and tr.closed else 0,
             off_road=off_road,
             collision=collision,
             collision_index=hit,
             steering=st.steering,
             throttle=st.throttle,
             brake=st.brake,
+            command=self.route.command_at(s) if self.route is not None else "follow",
+            wrong_turns=self.wrong_turns,
         )
+
+    def _took_another_lane(self) -> bool:
+        """Whether the car, off its route's lane, is on a lane the route does not take (then: a wrong turn, planned
+        again from there; the route becomes the new plan)."""
+        assert self.route is not None
+        st = self.vehicle.state
+        try:
+            lane_id, _, lane_offset_m = self.world.town.locate(st.x_m, st.y_m, st.yaw_rad)
+        except ValueError:  # on no lane: off the road, for the safety driver
+            return False
+        if lane_id in self.route.lane_ids or abs(lane_offset_m) > self.world.town.config.lane_width_m / 2:
+            return False
+        self.route = replan(self.world.town, self.route, st.x_m, st.y_m, st.yaw_rad)
+        self.track = self.route.track
+        self.wrong_turns += 1
+        return True
 
     def _collides(self) -> bool:
         return self._collides_with(*self._dynamic) or self._hits_static()
@@ -311,6 +384,7 @@ class Simulator:
 
 
 _GRID_M = 16.0  #: cell size of the scenery's collision grid
+_WRONG_TURN_CHECK_M = 0.6  #: on a route, the car is looked up in the town's lanes once this far from the route's lane
 
 
 def _object_grid(xy: np.ndarray, radius_m: np.ndarray) -> dict[tuple[int, int], list[int]]:

@@ -1,6 +1,6 @@
-"""The world around a track: a top-down ground texture, a sky panorama and upright objects.
+"""The world around a track or a town: a top-down ground texture, a sky panorama and upright objects.
 
-Everything here is generated once per track (and appearance seed) and is read-only while
+Everything here is generated once per track or town (and appearance seed) and is read-only while
 driving. Images are RGB uint8. The texture maps world (x, y) to pixels by
 ``col = (x - x0) / m_per_px`` and ``row = (y_top - y) / m_per_px`` (pixel centers at integers).
 """
@@ -14,8 +14,9 @@ import cv2
 import numpy as np
 
 from drivelab import _validate as v
+from drivelab.sim.ground import JunctionPaint, cast_shadows, paint_drivable, paint_ground, to_px
 from drivelab.sim.objects import KIND_NAMES, OBJECT_KINDS, kind_index
-from drivelab.sim.shadows import band_half_width, band_outline, sun_away
+from drivelab.sim.town import Junction, Town
 from drivelab.sim.track import Track
 
 
@@ -95,6 +96,16 @@ class WorldObjects:
     def __len__(self) -> int:
         return len(self.kind)
 
+    def subset(self, keep: np.ndarray) -> WorldObjects:
+        return WorldObjects(self.kind[keep], self.xy[keep], self.yaw[keep], self.size[keep], self.color[keep], self.obstacle[keep])
+
+    @classmethod
+    def concatenate(cls, parts: list[WorldObjects]) -> WorldObjects:
+        parts = [p for p in parts if len(p)]
+        if len(parts) <= 1:
+            return parts[0] if parts else cls.empty()
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("kind", "xy", "yaw", "size", "color", "obstacle")))
+
     def footprint_half_extents(self) -> np.ndarray:
         """(M, 2) half length and half width of each collision footprint (trees: the trunk)."""
         half = self.size[:, :2] / 2
@@ -122,9 +133,13 @@ class WorldObjects:
         )
 
 
+#: the resolution of a town's drivable-area mask (the off-road test), metres per pixel
+DRIVABLE_M_PER_PX = 0.1
+
+
 @dataclass
 class World:
-    track: Track
+    track: Track | None  #: the loop (None in a town: its roads are in ``town``)
     config: WorldConfig
     palette: Palette
     textures: list[np.ndarray]  #: mip pyramid of the ground texture, level 0 first
@@ -135,15 +150,53 @@ class World:
     objects: WorldObjects
     sun_dir: np.ndarray  #: unit vector towards the sun (world x, y, z)
     brightness: float
+    town: Town | None = None  #: a town's roads, junctions and lanes (None: a loop)
+    drivable: np.ndarray | None = None  #: a town's (H, W) bool asphalt mask at DRIVABLE_M_PER_PX, same origin as the texture
 
     @property
     def fog_color(self) -> np.ndarray:
         return self.panorama[-1, 0].astype(np.float32)
 
+    @property
+    def roads(self) -> list[Track]:
+        """The centerlines of every road: the loop, or a town's roads."""
+        return [r.centerline for r in self.town.roads.values()] if self.town is not None else [self.track]  # type: ignore[list-item]
+
+    def on_road(self, points: np.ndarray | list[tuple[float, float]]) -> bool:
+        """Whether every point is on the asphalt of a town (its roads and junctions)."""
+        assert self.drivable is not None, "on_road is a town's test: a loop measures its road offset"
+        x0, y_top = self.origin_xy
+        h, w = self.drivable.shape
+        for x, y in points:
+            col, row = round((x - x0) / DRIVABLE_M_PER_PX), round((y_top - y) / DRIVABLE_M_PER_PX)
+            if not (0 <= row < h and 0 <= col < w and self.drivable[row, col]):
+                return False
+        return True
+
 
 def build_world(track: Track, config: WorldConfig | None = None) -> World:
+    """The world of a loop."""
+    return _build([track], [], track.bounds(margin_m=40.0), track.seed, config, track=track)
+
+
+def build_town_world(town: Town, config: WorldConfig | None = None) -> World:
+    """The world of a town: its roads and junctions painted, scenery along every road, and the drivable-area mask."""
+    roads = [r.centerline for r in town.roads.values()]
+    junctions = [_junction_paint(town, j) for j in town.junctions.values()]
+    return _build(roads, junctions, town.bounds(40.0), town.seed, config, town=town)
+
+
+def _build(
+    roads: list[Track],
+    junctions: list[JunctionPaint],
+    bounds: tuple[float, float, float, float],
+    world_seed: int | None,
+    config: WorldConfig | None,
+    track: Track | None = None,
+    town: Town | None = None,
+) -> World:
     cfg = config or WorldConfig()
-    seed = cfg.appearance_seed if cfg.appearance_seed is not None else (track.seed or 0)
+    seed = cfg.appearance_seed if cfg.appearance_seed is not None else (world_seed or 0)
     rng = np.random.default_rng(np.random.SeedSequence([0x5CE7E, int(seed)]))
     palette = _PALETTES[int(rng.integers(len(_PALETTES)))] if cfg.vary_palette else _PALETTES[0]
     brightness = float(rng.uniform(0.7, 1.25)) if cfg.vary_lighting else 1.0
@@ -151,16 +204,22 @@ def build_world(track: Track, config: WorldConfig | None = None) -> World:
     sun_el = float(rng.uniform(math.radians(12), math.radians(50))) if cfg.vary_lighting else math.radians(40.0)
     sun_dir = np.array([math.cos(sun_el) * math.cos(sun_az), math.cos(sun_el) * math.sin(sun_az), math.sin(sun_el)])
 
-    objects = _place_objects(track, cfg, rng)
+    x0, y0, x1, y1 = bounds
+    drivable = None
+    if town is not None:
+        size = (int(math.ceil((x1 - x0) / DRIVABLE_M_PER_PX)) + 1, int(math.ceil((y1 - y0) / DRIVABLE_M_PER_PX)) + 1)
+        drivable = paint_drivable(roads, junctions, (x0, y1), DRIVABLE_M_PER_PX, size)
+    objects = WorldObjects.concatenate([_place_objects(road, cfg, rng) for road in roads])
+    if drivable is not None:
+        objects = _off_the_roads(objects, drivable, (x0, y1), roads[0].config.shoulder_width_m)
     res = cfg.texture_m_per_px
-    x0, y0, x1, y1 = track.bounds(margin_m=40.0)
     # coarser for very large tracks: OpenCV maps stop at 32767 px, and memory (~3 B/px plus a float32 noise layer while
     # building) should not explode; every procedural track (at most ~7000 px at 0.08 m/px) is below the cap
     res = max(res, (x1 - x0) / MAX_TEXTURE_PX, (y1 - y0) / MAX_TEXTURE_PX)
     width, height = int(math.ceil((x1 - x0) / res)) + 1, int(math.ceil((y1 - y0) / res)) + 1
-    tex = _ground_texture(track, palette, (x0, y1), res, (width, height), rng)
+    tex = paint_ground(roads, junctions, palette, (x0, y1), res, (width, height), rng)
     if cfg.shadows:
-        _cast_shadows(tex, objects, sun_dir, (x0, y1), res)
+        cast_shadows(tex, objects, sun_dir, (x0, y1), res)
     if brightness != 1.0:
         tex = cv2.convertScaleAbs(tex, alpha=brightness)
     pyramid = [tex]
@@ -180,119 +239,46 @@ def build_world(track: Track, config: WorldConfig | None = None) -> World:
         objects=objects,
         sun_dir=sun_dir,
         brightness=brightness,
+        town=town,
+        drivable=drivable,
     )
 
 
-# --- ground texture -------------------------------------------------------------------------
+def _junction_paint(town: Town, junction: Junction) -> JunctionPaint:
+    """What the ground shows of a junction: give-way lines where three roads meet, stop lines where four do, each across
+    its lane from the road's center line to inside its edge line."""
+    half_lane = town.config.lane_width_m / 2
+    lines = []
+    for stop in junction.stop_lines:
+        left = np.array([-math.sin(stop.heading_rad), math.cos(stop.heading_rad)])
+        xy = np.asarray(stop.xy, float)
+        lines.append((xy + left * (half_lane - 0.1), xy - left * (half_lane - 0.3)))
+    return JunctionPaint(np.asarray(junction.polygon, float), tuple(lines), give_way=junction.kind == "T")
 
 
-def _to_px(points: np.ndarray, origin: tuple[float, float], res: float) -> np.ndarray:
-    """World metres -> texture pixels, fixed point with 4 fractional bits (cv2 ``shift=4``)."""
-    col = (points[..., 0] - origin[0]) / res
-    row = (origin[1] - points[..., 1]) / res
-    return np.round(np.stack([col, row], axis=-1) * 16).astype(np.int32)
-
-
-def _ring(
-    track: Track, inner_m: float, outer_m: float, origin: tuple[float, float], res: float, s_m: np.ndarray | None = None
-) -> list[np.ndarray]:
-    """Polygons of the band between two lateral offsets (whole loop, or one piece per s range)."""
-    s = track.s_m if s_m is None else s_m
-    a = _to_px(track.point_at(s, outer_m), origin, res)
-    b = _to_px(track.point_at(s, inner_m), origin, res)
-    if s_m is None:
-        return [a, b]  # two closed contours: fillPoly fills the ring between them
-    return [np.concatenate([a, b[::-1]])]
-
-
-def _fill(tex: np.ndarray, polys: list[np.ndarray], color: tuple[int, int, int]) -> None:
-    cv2.fillPoly(tex, polys, color, lineType=cv2.LINE_AA, shift=4)
-
-
-def _dashes(
-    track: Track, offset_m: float, width_m: float, dash_m: float, gap_m: float, origin: tuple[float, float], res: float
-) -> list[np.ndarray]:
-    period = dash_m + gap_m
-    polys = []
-    for start in np.arange(0.0, track.length_m - period + 1e-6, period):
-        s = np.linspace(start, start + dash_m, 5)
-        polys += _ring(track, offset_m - width_m / 2, offset_m + width_m / 2, origin, res, s)
-    return polys
-
-
-def _ground_texture(
-    track: Track, pal: Palette, origin: tuple[float, float], res: float, size: tuple[int, int], rng: np.random.Generator
-) -> np.ndarray:
-    width, height = size
-    # grass: low-frequency blotches times the palette colour
-    low = rng.random((height // 96 + 3, width // 96 + 3)).astype(np.float32)
-    low = cv2.resize(low, (width, height), interpolation=cv2.INTER_CUBIC)
-    tex = cv2.merge([cv2.convertScaleAbs(low, alpha=pal.grass[c] * 0.5, beta=pal.grass[c] * 0.75) for c in range(3)])
-    half = track.road_half_width_m
-    sh = track.config.shoulder_width_m
-    if sh > 0:
-        _fill(tex, _ring(track, -half - sh, half + sh, origin, res), pal.shoulder)
-    _fill(tex, _ring(track, -half, half, origin, res), pal.asphalt)
-    # red/white curbs on both sides of tight bends
-    tight = np.abs(track.curvature_inv_m) > 1 / 45.0
-    if tight.any() and sh > 0:
-        for k, start in enumerate(np.arange(0.0, track.length_m - 1.0, 1.0)):
-            i = int(start / track.spacing_m) % track.n
-            if not tight[i]:
-                continue
-            color = (200, 40, 40) if k % 2 == 0 else (235, 235, 235)
-            s = np.linspace(start, start + 1.0, 3)
-            for side in (-1, 1):
-                _fill(tex, _ring(track, side * half, side * (half + 0.45), origin, res, s), color)
-    line_w = 0.15
-    for side in (-1, 1):  # solid edge lines just inside the road edge
-        inner = side * (half - 0.2)
-        _fill(tex, _ring(track, inner - line_w / 2, inner + line_w / 2, origin, res), pal.line)
-    cfg = track.config
-    if cfg.layout == "two_way":
-        _fill(tex, _dashes(track, 0.0, line_w, 3.0, 6.0, origin, res), pal.center_line)
-        for k in range(1, cfg.lanes_per_direction):
-            for side in (-1, 1):
-                _fill(tex, _dashes(track, side * k * cfg.lane_width_m, line_w, 3.0, 9.0, origin, res), pal.line)
-    # fine grain over everything (asphalt, grass, paint), one tiled noise patch
-    tile = rng.normal(0.0, 7.0, (256, 256, 1)).astype(np.int16)
-    reps = (height // 256 + 1, width // 256 + 1, 1)
-    grain = np.tile(tile, reps)[:height, :width]
-    out = tex.astype(np.int16)
-    out += grain
-    np.clip(out, 0, 255, out=out)
-    return out.astype(np.uint8)
-
-
-def _cast_shadows(tex: np.ndarray, objects: WorldObjects, sun_dir: np.ndarray, origin: tuple[float, float], res: float) -> None:
-    """Darken the ground where objects block the sun: long shadows when the sun is low."""
+def _off_the_roads(objects: WorldObjects, drivable: np.ndarray, origin: tuple[float, float], shoulder_m: float) -> WorldObjects:
+    """The objects whose footprint keeps clear of every road's asphalt and shoulder (a town's roads pass near each other)."""
     if len(objects) == 0:
-        return
-    away, perp, stretch = sun_away(sun_dir)  # shadow length per metre of height
-    mask = np.zeros(tex.shape[:2], np.uint8)
-    for k, xy, size in zip(objects.kind, objects.xy, objects.size, strict=False):
-        shape = OBJECT_KINDS[KIND_NAMES[k]].shape
-        h = size[2]
-        if shape == "tree":
-            r = size[1]
-            center = xy + away * (h - r) * stretch
-            axes = np.array([r * max(stretch, 1.0), r]) / res
-            ang = -math.degrees(math.atan2(away[1], away[0]))
-            c = _to_px(center, origin, res) / 16
-            cv2.ellipse(mask, (int(c[0]), int(c[1])), (int(axes[0]), int(axes[1])), ang, 0, 360, 255, -1, cv2.LINE_AA)
-            trunk = band_outline(xy, perp, 0.2, away * (h - 2 * r) * stretch)
-            cv2.fillPoly(mask, [_to_px(trunk, origin, res)], 255, cv2.LINE_AA, shift=4)
-        else:
-            poly = band_outline(xy, perp, band_half_width(shape, size), away * h * stretch)
-            cv2.fillPoly(mask, [_to_px(poly, origin, res)], 255, cv2.LINE_AA, shift=4)
-    ys, xs = np.nonzero(mask[::8, ::8])
-    if len(ys) == 0:
-        return
-    r0, r1 = max(ys.min() * 8 - 8, 0), min(ys.max() * 8 + 16, tex.shape[0])
-    c0, c1 = max(xs.min() * 8 - 8, 0), min(xs.max() * 8 + 16, tex.shape[1])
-    m = cv2.GaussianBlur(mask[r0:r1, c0:c1], (5, 5), 0).astype(np.float32) * (0.5 / 255)
-    roi = tex[r0:r1, c0:c1].astype(np.float32)
-    tex[r0:r1, c0:c1] = (roi * (1.0 - m[..., None])).astype(np.uint8)
+        return objects
+    # the asphalt grown by the shoulder and a margin, on a 5x coarser grid (a cell counts where any of its pixels is asphalt)
+    step = 5
+    h, w = drivable.shape
+    coarse = drivable[: h - h % step, : w - w % step].reshape(h // step, step, w // step, step).any(axis=(1, 3)).astype(np.uint8)
+    res = DRIVABLE_M_PER_PX * step
+    clear_px = int(math.ceil((shoulder_m + 0.5) / res))
+    grown = cv2.dilate(coarse, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * clear_px + 1,) * 2))
+    half = objects.footprint_half_extents()
+    keep = np.ones(len(objects), bool)
+    for i in range(len(objects)):
+        c, sn = math.cos(objects.yaw[i]), math.sin(objects.yaw[i])
+        hl, hw = half[i]
+        pts = objects.xy[i] + np.array([[0, 0], [hl, hw], [hl, -hw], [-hl, hw], [-hl, -hw], [hl, 0], [-hl, 0]]) @ np.array(
+            [[c, sn], [-sn, c]]
+        )
+        px = to_px(pts, origin, res) // 16
+        inside = (px[:, 0] >= 0) & (px[:, 0] < grown.shape[1]) & (px[:, 1] >= 0) & (px[:, 1] < grown.shape[0])
+        keep[i] = objects.obstacle[i] or not grown[px[inside, 1], px[inside, 0]].any()
+    return objects.subset(keep)
 
 
 # --- sky -----------------------------------------------------------------------------------
@@ -393,4 +379,4 @@ def _place_objects(track: Track, cfg: WorldConfig, rng: np.random.Generator) -> 
     p = track.project(objs.xy)
     reach = np.hypot(*objs.footprint_half_extents().T)
     keep = objs.obstacle | (np.abs(p.road_offset_m) > half + reach + 0.5)
-    return WorldObjects(objs.kind[keep], objs.xy[keep], objs.yaw[keep], objs.size[keep], objs.color[keep], objs.obstacle[keep])
+    return objs.subset(keep)
