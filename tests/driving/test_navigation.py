@@ -92,3 +92,36 @@ def test_an_old_ground_truth_file_is_refused_before_anything_is_written(tmp_path
     with pytest.raises(FileFormatError, match="record into a new folder"):
         Recorder(out, cameras=("center",))
     assert (out / GROUND_TRUTH_NAME).read_text() == old and not list((out / "IMG").iterdir())
+
+
+def test_obstacles_along_a_route_are_passed_by_the_avoiding_expert_and_hit_by_the_lane_keeper():
+    """CoRL2017's fourth column: a named scenario on a road lane of a navigation route (a box, a stopped car), clear of
+    the junctions; a pass through the oncoming lane is no wrong turn."""
+    evals = evaluate_routes(
+        [pilot_spec("expert-avoid"), pilot_spec("expert")],
+        [10000],
+        [10000, 10002],
+        tasks=["obstacles"],
+        sim_config=NO_SCENERY,
+        progress=False,
+    )
+    avoid, keeper = evals
+    assert [d.drive.scenario for d in avoid.drives] == ["lane_box", "stopped_car"]
+    assert all(d.drive.success and d.drive.wrong_turns == 0 for d in avoid.drives)
+    assert not any(d.drive.success for d in keeper.drives) and all(d.drive.collision_steps for d in keeper.drives)
+    assert "obstacles" in navigation_table(evals)
+
+
+def test_a_scenario_on_a_route_keeps_clear_of_junctions():
+    from drivelab.sim.route import SCENARIO_CLEARANCE_M, sample_route, scenario_on_route
+    from drivelab.sim.simulator import load_world
+
+    town = load_world(10000, NO_SCENERY.town, NO_SCENERY.world).town
+    for seed in range(10000, 10006):
+        route = sample_route(town, seed, "navigation")
+        scenario = scenario_on_route(route, town, "lane_cones", seed)
+        for o in scenario.obstacles:
+            span = next(sp for sp in route.lane_spans if sp.s_start_m <= o.s_m < sp.s_end_m)
+            assert town.lanes[span.lane_id].kind == "road"
+            assert span.s_start_m + SCENARIO_CLEARANCE_M <= o.s_m <= span.s_end_m - SCENARIO_CLEARANCE_M + 1e-6
+            assert SCENARIO_CLEARANCE_M <= o.s_m <= route.goal_s_m - SCENARIO_CLEARANCE_M + 1e-6

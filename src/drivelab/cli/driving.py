@@ -18,6 +18,9 @@ from drivelab.cli.common import (
 )
 from drivelab.sim.route import TASKS as ROUTE_TASKS
 
+#: the navigation benchmark's tasks (drivelab.driving.navigation.TASKS, which evaluate_routes checks), without importing it
+NAV_TASKS = (*ROUTE_TASKS, "obstacles")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -73,7 +76,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--routes", type=seed_range, default=None, metavar="A-B", help="with --towns: route seeds, per task and town (default 10000-10004)"
     )
     g.add_argument(
-        "--tasks", type=_task_list, default=None, metavar="T,..", help=f"with --towns: tasks among {', '.join(ROUTE_TASKS)} (default all)"
+        "--tasks",
+        type=_task_list,
+        default=None,
+        metavar="T,..",
+        help=f"with --towns: tasks among {', '.join(NAV_TASKS)} (default all; obstacles: a navigation route with a named scenario)",
     )
     add_world_args(p)
     p.set_defaults(handler=cmd_evaluate)
@@ -82,8 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _task_list(text: str) -> list[str]:
     tasks = [t.strip() for t in text.split(",") if t.strip()]
     for t in tasks:
-        if t not in ROUTE_TASKS:
-            raise argparse.ArgumentTypeError(f"unknown task {t!r}; the tasks are {', '.join(ROUTE_TASKS)}")
+        if t not in NAV_TASKS:
+            raise argparse.ArgumentTypeError(f"unknown task {t!r}; the tasks are {', '.join(NAV_TASKS)}")
     return tasks
 
 
@@ -146,7 +153,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     options = PilotOptions(speed_mph=args.speed, backend=args.backend)
     names = list(args.pilots)
     # with obstacles on the road the reference expert is the one that avoids them
-    reference = "expert" if args.scenario is None and not args.obstacles else "expert-avoid"
+    obstacles = args.scenario is not None or args.obstacles or (args.towns is not None and "obstacles" in (args.tasks or NAV_TASKS))
+    reference = "expert-avoid" if obstacles else "expert"
     if reference not in names and not args.no_expert:
         names.append(reference)
     specs = [pilot_spec(n, options) for n in names]
@@ -188,7 +196,7 @@ def _evaluate_routes(args: argparse.Namespace, specs: list, cfg: object) -> int:
     from drivelab.driving.navigation import evaluate_routes, navigation_table, plot_routes
 
     routes = args.routes if args.routes is not None else list(range(10000, 10005))
-    tasks = args.tasks or list(ROUTE_TASKS)
+    tasks = args.tasks or list(NAV_TASKS)
     evals = evaluate_routes(specs, args.towns, routes, tasks, cfg, max_seconds=args.max_seconds, backend=backend_from_args(args))  # type: ignore[arg-type]
     print(f"{len(args.towns)} towns x {len(tasks)} tasks x {len(routes)} routes; success = the goal reached with no intervention")
     print(navigation_table(evals))

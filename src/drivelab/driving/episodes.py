@@ -24,7 +24,7 @@ from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import DriveResult, Part, drive
 from drivelab.driving.scenario_metrics import ScenarioRun, run_scenario
 from drivelab.driving.warning import ObstacleEstimator, WarningConfig
-from drivelab.sim.route import sample_route
+from drivelab.sim.route import sample_route, scenario_on_route
 from drivelab.sim.scenario import ScenarioConfig
 from drivelab.sim.simulator import SimConfig, Simulator, load_world
 from drivelab.sim.track import Track
@@ -92,7 +92,8 @@ class Episode:
     ``scenario`` it drives that scenario's route with ``scenario_seed`` under the scenario rule, warned by the
     ``estimator`` (ground truth when None), and is scored by the scenario metrics. With a ``route`` seed, ``track``
     is a town's seed and the drive goes from the route's start to its goal (a route of ``task``: see
-    :func:`drivelab.sim.route.sample_route`)."""
+    :func:`drivelab.sim.route.sample_route`) under ``rule``; a named ``scenario`` then stands along the route
+    (:func:`drivelab.sim.route.scenario_on_route`)."""
 
     pilot: PilotRecipe
     track: int
@@ -115,8 +116,8 @@ class Episode:
     def __post_init__(self) -> None:
         if self.scenario is not None and self.obstacles is not None:
             raise ValueError("an episode drives a scored scenario or plain obstacles, not both")
-        if self.route is not None and (self.scenario is not None or self.geometry is not None):
-            raise ValueError("a route episode drives its route through its town, without a named scenario or a road of its own")
+        if self.route is not None and self.geometry is not None:
+            raise ValueError("a route episode drives its route through its town, not on a road of its own")
 
     @property
     def label(self) -> str:
@@ -203,7 +204,15 @@ class EpisodeRunner:
         context = EpisodeContext(index, self.portable, self._scratch_dir)
         parts = [r.build(context) for r in episode.parts]
         scenario_run = None
-        if episode.scenario is None:
+        if episode.route is not None:
+            assert sim.route is not None and sim.world.town is not None
+            obstacles = episode.obstacles if episode.obstacles is not None else sim.config.scenario
+            if episode.scenario is not None:  # a named scenario along the route
+                obstacles = scenario_on_route(sim.route, sim.world.town, episode.scenario, episode.scenario_seed)
+            result = drive(
+                sim, pilot, max_seconds=episode.max_seconds, parts=parts, intervention=episode.rule, progress=progress, scenario=obstacles
+            )
+        elif episode.scenario is None:
             result = drive(
                 sim,
                 pilot,

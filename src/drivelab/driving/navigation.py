@@ -1,7 +1,9 @@
 """The navigation benchmark: pilots drive routes through towns, CARLA CoRL2017-style.
 
-Each pilot drives the routes of each task (straight, one turn, navigation) in each town under the
-evaluator's rule (> 1 m from the lane center, off road, collision, stall; re-centred; 6 s each).
+Each pilot drives the routes of each task (straight, one turn, navigation, and navigation with obstacles:
+a navigation route with one of today's named scenarios placed along it) in each town under the
+evaluator's rule (> 1 m from the lane center, off road, collision, stall; re-centred; 6 s each; with
+obstacles the lane rule is the scenarios' 4 m, so that a pass through the other lane is no intervention).
 A route is a *success* when the car reaches its goal with no intervention (CoRL2017's success;
 a timeout is a failure). Beside it: route completion, wrong turns (junctions left by another lane
 than the route's: the route is planned again from there, so a wrong turn costs time, not the route),
@@ -11,6 +13,7 @@ intervention, CARLA's product form over the one infraction this benchmark counts
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -23,13 +26,20 @@ from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import DriveResult
 from drivelab.driving.pilots import PilotSpec
 from drivelab.driving.results import unique_names
-from drivelab.sim.route import TASKS
+from drivelab.sim.route import TASKS as ROUTE_TASKS
 from drivelab.sim.simulator import SimConfig, load_world
 from drivelab.sim.track import is_heldout_seed
 from drivelab.types import Pilot
 
 INTERVENTION_PENALTY = 0.7  #: a driving score's factor per intervention (CARLA's for running a red light)
-_TASK_COLORS = {"straight": "tab:blue", "one_turn": "tab:orange", "navigation": "tab:green"}
+#: the benchmark's tasks: the route tasks, and CoRL2017's fourth column with obstacles on a navigation route
+TASKS: tuple[str, ...] = (*ROUTE_TASKS, "obstacles")
+#: the named scenarios of the obstacles column (a blocked road has no way through to the goal; a blocked lane is
+#: longer than a block)
+ROUTE_SCENARIOS: tuple[str, ...] = ("lane_box", "lane_cones", "stopped_car", "shoulder", "slow_vehicle")
+#: the lane rule with obstacles: a pass through the other lane (its center is 3.7 m away) is no intervention
+OBSTACLE_OFFSET_M = 4.0
+_TASK_COLORS = {"straight": "tab:blue", "one_turn": "tab:orange", "navigation": "tab:green", "obstacles": "tab:purple"}
 
 
 @dataclass
@@ -110,13 +120,32 @@ def evaluate_routes(
         recipes = list(specs)
     keys = [(town, route, task) for town in towns for task in tasks for route in routes]
     episodes = [
-        Episode(r, town, n, sim_config, max_seconds=max_seconds, rule=rule, route=route, task=task)
+        _episode(r, n, town, route, task, sim_config, rule, max_seconds)
         for town, route, task in keys
         for r, n in zip(recipes, names, strict=True)
     ]
     done = run_episodes(episodes, backend, progress=progress, desc="routes")
     k = len(specs)
     return [NavigationEvaluation(n, [RouteDrive(*key, done[j * k + i].drive) for j, key in enumerate(keys)]) for i, n in enumerate(names)]
+
+
+def _episode(recipe, name: str, town: int, route: int, task: str, sim_config, rule: InterventionRule, max_seconds) -> Episode:  # noqa: ANN001
+    if task != "obstacles":
+        return Episode(recipe, town, name, sim_config, max_seconds=max_seconds, rule=rule, route=route, task=task)
+    scenario = ROUTE_SCENARIOS[route % len(ROUTE_SCENARIOS)]  # each scenario in turn over consecutive route seeds
+    rule = dataclasses.replace(rule, offset_m=max(rule.offset_m, OBSTACLE_OFFSET_M))
+    return Episode(
+        recipe,
+        town,
+        name,
+        sim_config,
+        max_seconds=max_seconds,
+        rule=rule,
+        scenario=scenario,
+        scenario_seed=route,
+        route=route,
+        task="navigation",
+    )
 
 
 def navigation_table(evals: list[NavigationEvaluation]) -> str:

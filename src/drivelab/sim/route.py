@@ -22,6 +22,7 @@ import numpy as np
 
 from drivelab.errors import DrivelabError, UnknownNameError
 from drivelab.sim import town_geometry as geo
+from drivelab.sim.scenario import Scenario, build_scenario
 from drivelab.sim.town import Town
 from drivelab.sim.track import Track, is_heldout_seed
 
@@ -288,3 +289,32 @@ def _piece(path: Track, s_from: float, s_to: float) -> geo.Curve:
     inside = path.s_m[(path.s_m > s_from + 1e-9) & (path.s_m < s_to - 1e-9)]
     s = np.concatenate([[s_from], inside, [s_to]])
     return geo.Curve(path.point_at(s), np.unwrap(path.heading_at(s)), path.interp(path.curvature_inv_m, s))
+
+
+#: a named scenario on a route keeps its obstacles this far from the junctions on either side, and from the route's ends
+SCENARIO_CLEARANCE_M = 30.0
+
+
+def scenario_on_route(route: Route, town: Town, name: str, seed: int) -> Scenario:
+    """The named scenario ``name`` with ``seed`` along ``route``: built on the route's track as on a loop's, then moved as
+    one so that its obstacles stand on one road lane of the route, ``SCENARIO_CLEARANCE_M`` clear of the junctions
+    around it and of the route's start and goal (the lane, and where on it, drawn from the seed)."""
+    scenario = build_scenario(route.track, name, seed)
+    if not scenario.obstacles:
+        return scenario
+    first = min(o.s_m for o in scenario.obstacles)
+    extent = max(o.s_m for o in scenario.obstacles) - first
+    c = SCENARIO_CLEARANCE_M
+    room = [
+        (max(span.s_start_m + c, route.start_s_m + c), min(span.s_end_m - c, route.goal_s_m - c) - extent)
+        for span in route.lane_spans
+        if town.lanes[span.lane_id].kind == "road"
+    ]
+    room = [(lo, hi) for lo, hi in room if hi > lo]
+    if not room:
+        raise RouteError(f"route {route.route_seed} in town {route.town_seed}: no road lane has room for scenario {name!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([ROUTE_SEED_KEY, 0x5CE, town.seed or 0, route.route_seed or 0, int(seed)]))
+    lo, hi = room[int(rng.integers(len(room)))]
+    shift = float(rng.uniform(lo, hi)) - first
+    moved = tuple(dataclasses.replace(o, s_m=o.s_m + shift) for o in scenario.obstacles)
+    return dataclasses.replace(scenario, obstacles=moved, route_m=None)

@@ -297,11 +297,15 @@ class Simulator:
         again from there; the route becomes the new plan)."""
         assert self.route is not None
         st = self.vehicle.state
+        town = self.world.town
         try:
-            lane_id, _, lane_offset_m = self.world.town.locate(st.x_m, st.y_m, st.yaw_rad)
+            lane_id, lane_s, lane_offset_m = town.locate(st.x_m, st.y_m, st.yaw_rad)
         except ValueError:  # on no lane: off the road, for the safety driver
             return False
-        if lane_id in self.route.lane_ids or abs(lane_offset_m) > self.world.town.config.lane_width_m / 2:
+        if lane_id in self.route.lane_ids or abs(lane_offset_m) > town.config.lane_width_m / 2:
+            return False
+        # the oncoming lane (passing an obstacle) is no turn: a wrong turn's lane points the car's way
+        if abs((st.yaw_rad - float(town.lanes[lane_id].path.heading_at(lane_s)) + math.pi) % (2 * math.pi) - math.pi) > math.pi / 3:
             return False
         self.route = replan(self.world.town, self.route, st.x_m, st.y_m, st.yaw_rad)
         self.track = self.route.track
