@@ -101,14 +101,21 @@ class Simulator:
             self.world = load_world(self.track_seed, self.config.track, self.config.world)
         self.track = self.world.track
         self.cameras = {c.name: Camera(c) for c in self.config.cameras}
-        mesh = SceneMesh(self.world.objects, self.world.sun_dir)
-        self._renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
+        self._camera_renderers: dict[str, CameraRenderer] | None = None  # built on the first frame (an RL env may never render)
         self._topdown: dict[tuple[int, float], TopDownRenderer] = {}
         self.vehicle = Vehicle(self.config.vehicle)
         self._static = self._collision_set(self.world.objects)
         self._static_grid = _object_grid(self.world.objects.xy, self._static[2] + self._car_reach_m)
         self.set_scenario(scenario if scenario is not None else self.config.scenario)
         self.reset()
+
+    @property
+    def _renderers(self) -> dict[str, CameraRenderer]:
+        """The cameras' renderers, with the static scenery's mesh and the world's pictures, made when first asked for."""
+        if self._camera_renderers is None:
+            mesh = SceneMesh(self.world.objects, self.world.sun_dir)
+            self._camera_renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
+        return self._camera_renderers
 
     # --- scenario: the dynamic layer ----------------------------------------------------------
     def set_scenario(self, scenario: Scenario | ScenarioConfig | None) -> Scenario:

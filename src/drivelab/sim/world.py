@@ -8,7 +8,7 @@ driving. Images are RGB uint8. The texture maps world (x, y) to pixels by
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -124,21 +124,47 @@ class WorldObjects:
 
 @dataclass
 class World:
+    """A track's world. Its pictures — the ground texture and the sky — are painted when a renderer first asks for them
+    (0.5 s of a 0.7 s build, ~170 MB): a simulator without cameras (an RL env on ground truth) never paints them."""
+
     track: Track
     config: WorldConfig
     palette: Palette
-    textures: list[np.ndarray]  #: mip pyramid of the ground texture, level 0 first
     origin_xy: tuple[float, float]  #: world (x0, y_top) of texture pixel (0, 0)'s center
     m_per_px: float
-    panorama: np.ndarray  #: (Hp, Wp, 3) sky and hills, columns = azimuth 0..2π, rows = elevation top..0
-    panorama_max_elevation_rad: float
+    texture_size_px: tuple[int, int]  #: (width, height) of the ground texture's level 0
     objects: WorldObjects
     sun_dir: np.ndarray  #: unit vector towards the sun (world x, y, z)
     brightness: float
+    #: the appearance RNG's state where the painting takes it up (after the objects), so that a world painted late
+    #: looks exactly as one painted at once
+    paint_rng_state: dict = field(repr=False)
+    _pictures: tuple[list[np.ndarray], np.ndarray, float] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def textures(self) -> list[np.ndarray]:
+        """Mip pyramid of the ground texture, level 0 first."""
+        return self._painted()[0]
+
+    @property
+    def panorama(self) -> np.ndarray:
+        """(Hp, Wp, 3) sky and hills, columns = azimuth 0..2π, rows = elevation top..0."""
+        return self._painted()[1]
+
+    @property
+    def panorama_max_elevation_rad(self) -> float:
+        return self._painted()[2]
 
     @property
     def fog_color(self) -> np.ndarray:
         return self.panorama[-1, 0].astype(np.float32)
+
+    def _painted(self) -> tuple[list[np.ndarray], np.ndarray, float]:
+        if self._pictures is None:  # idempotent: a fresh generator from the kept state, so a second painter paints the same
+            rng = np.random.default_rng()
+            rng.bit_generator.state = self.paint_rng_state
+            self._pictures = _paint(self, rng)
+        return self._pictures
 
 
 def build_world(track: Track, config: WorldConfig | None = None) -> World:
@@ -158,29 +184,35 @@ def build_world(track: Track, config: WorldConfig | None = None) -> World:
     # building) should not explode; every procedural track (at most ~7000 px at 0.08 m/px) is below the cap
     res = max(res, (x1 - x0) / MAX_TEXTURE_PX, (y1 - y0) / MAX_TEXTURE_PX)
     width, height = int(math.ceil((x1 - x0) / res)) + 1, int(math.ceil((y1 - y0) / res)) + 1
-    tex = _ground_texture(track, palette, (x0, y1), res, (width, height), rng)
-    if cfg.shadows:
-        _cast_shadows(tex, objects, sun_dir, (x0, y1), res)
+    world = World(
+        track=track,
+        config=cfg,
+        palette=palette,
+        origin_xy=(x0, y1),
+        m_per_px=res,
+        texture_size_px=(width, height),
+        objects=objects,
+        sun_dir=sun_dir,
+        brightness=brightness,
+        paint_rng_state=rng.bit_generator.state,
+    )
+    objects.color = np.clip(objects.color.astype(np.float32) * brightness, 0, 255).astype(np.uint8)  # the shadows need no colour
+    return world
+
+
+def _paint(world: World, rng: np.random.Generator) -> tuple[list[np.ndarray], np.ndarray, float]:
+    """The ground texture's mip pyramid, the sky panorama and its top elevation, drawn from ``rng`` in this order."""
+    res, origin, brightness = world.m_per_px, world.origin_xy, world.brightness
+    tex = _ground_texture(world.track, world.palette, origin, res, world.texture_size_px, rng)
+    if world.config.shadows:
+        _cast_shadows(tex, world.objects, world.sun_dir, origin, res)
     if brightness != 1.0:
         tex = cv2.convertScaleAbs(tex, alpha=brightness)
     pyramid = [tex]
     while min(pyramid[-1].shape[:2]) > 64 and len(pyramid) < 7:
         pyramid.append(cv2.pyrDown(pyramid[-1]))
-    pano, max_el = _panorama(palette, rng, brightness)
-    objects.color = np.clip(objects.color.astype(np.float32) * brightness, 0, 255).astype(np.uint8)
-    return World(
-        track=track,
-        config=cfg,
-        palette=palette,
-        textures=pyramid,
-        origin_xy=(x0, y1),
-        m_per_px=res,
-        panorama=pano,
-        panorama_max_elevation_rad=max_el,
-        objects=objects,
-        sun_dir=sun_dir,
-        brightness=brightness,
-    )
+    pano, max_el = _panorama(world.palette, rng, brightness)
+    return pyramid, pano, max_el
 
 
 # --- ground texture -------------------------------------------------------------------------
