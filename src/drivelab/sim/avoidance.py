@@ -57,6 +57,10 @@ class AvoidanceConfig:
             raise ValueError(f"{o}.ramp_max_m must be >= ramp_min_m ({self.ramp_min_m}), got {self.ramp_max_m}")
 
 
+#: the car of the queries below when none is given (built once: a VehicleConfig's checks cost more than a query)
+_DEFAULT_CAR = VehicleConfig()
+
+
 def _body_half(ob: Obstacle) -> tuple[float, float]:
     """Half length and half width of an obstacle's collision footprint in its own frame (as the simulator's test has it)."""
     h = object_kind(ob.kind).collision_half_m
@@ -73,7 +77,7 @@ def footprint_half(ob: Obstacle) -> tuple[float, float]:
 def body_gap_m(track: Track, ob: Obstacle, gt: GroundTruth, vehicle: VehicleConfig | None = None) -> float:
     """The shortest distance (m) between the car's body at ``gt`` and the collision footprint of ``ob`` (where it is at
     ``gt.time_s``), 0 where they touch: the clearance as a tape would measure it, the car's yaw included."""
-    car = vehicle or VehicleConfig()
+    car = vehicle or _DEFAULT_CAR
     o = ob.at_time(gt.time_s)
     xy, yaw = obstacle_pose(track, o)
     return rects_gap_m((gt.x_m, gt.y_m), gt.yaw_rad, car.length_m / 2, car.width_m / 2, xy, yaw, *_body_half(o))
@@ -97,7 +101,7 @@ def obstacles_ahead(
     track: Track, scenario: Scenario, gt: GroundTruth, vehicle: VehicleConfig | None = None, clearance_m: float = 0.5
 ) -> list[ObstacleAhead]:
     """Every obstacle of ``scenario`` at the time of ``gt``, relative to the car (nearest first)."""
-    car = vehicle or VehicleConfig()
+    car = vehicle or _DEFAULT_CAR
     L = track.length_m
     corridor = car.width_m / 2 + clearance_m
     out = []
@@ -122,7 +126,7 @@ def nearest_in_path(
     The path is the corridor straight along the road from where the car is now, so an obstacle
     the car is passing in the other lane is no longer in it (a forward warning does not fire beside it).
     """
-    car = vehicle or VehicleConfig()
+    car = vehicle or _DEFAULT_CAR
     for o in obstacles_ahead(track, scenario, gt, car):
         if o.in_path and -car.length_m < o.distance_m <= max_distance_m:
             return o
@@ -143,7 +147,7 @@ def nearest_in_lane(
     Unlike :func:`nearest_in_path` the corridor is the lane's, not the car's: from the other lane, half-way through a pass,
     the car's own lane is what a return would meet (the next group of a blocked lane).
     """
-    car = vehicle or VehicleConfig()
+    car = vehicle or _DEFAULT_CAR
     for o in obstacles_ahead(track, scenario, gt, car):
         if (o.in_other_lane if other else o.in_lane) and -car.length_m < o.distance_m <= max_distance_m:
             return o

@@ -214,7 +214,7 @@ class Simulator:
         half = tr.road_half_width_m
         off_road = False
         for wx, wy in self.vehicle.wheels():
-            if abs(tr.project_point(wx, wy, i)[2]) > half:
+            if not tr.offset_within(wx, wy, i, half):
                 off_road = True
                 break
         if self._s_prev is not None and not keep_progress:
@@ -247,7 +247,14 @@ class Simulator:
 
     def _obstacle_hit(self) -> int:
         """Index of the first scenario obstacle the car's body overlaps, -1 when none (no cost without obstacles)."""
-        if len(self._dynamic[0]) == 0:
+        o, _, reach = self._dynamic
+        if len(o) == 0:
+            return -1
+        # most steps no obstacle is near: a few float operations say so (1e-6 m wider than the test's circles, so they
+        # never skip what it would test) instead of its array operations
+        st, car_m = self.vehicle.state, self._car_reach_m + 1e-6
+        x, y = st.x_m, st.y_m
+        if all((ox - x) ** 2 + (oy - y) ** 2 >= (r + car_m) ** 2 for (ox, oy), r in zip(o.xy.tolist(), reach.tolist(), strict=True)):
             return -1
         return self._first_hit(*self._dynamic)
 

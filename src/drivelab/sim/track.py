@@ -139,15 +139,17 @@ class Track:
         curviness = rng.uniform(*cfg.curviness)
         theta = np.linspace(0, 2 * np.pi, 4096, endpoint=False)
         clearance = 2 * (cfg.road_half_width_m + cfg.shoulder_width_m) + 12.0
+        # the search below only scales the amplitudes: the sines and cosines are the same at every try (computed once)
+        harmonics, circle = _harmonics(theta, ks, phase), (np.cos(theta), np.sin(theta))
 
         def feasible(scale: float) -> bool:
-            r, dr, ddr = _polar(theta, r0, scale * amp, ks, phase)
+            r, dr, ddr = _polar_of(r0, scale * amp, ks, *harmonics)
             if r.min() < 0.3 * r0:
                 return False
-            _, _, kappa = _polar_geometry(theta, r, dr, ddr)
+            _, _, kappa = _polar_geometry(theta, r, dr, ddr, circle)
             if 1.0 / max(np.abs(kappa).max(), 1e-9) < cfg.min_radius_m * 1.08:
                 return False
-            return _min_far_distance(r * np.cos(theta), r * np.sin(theta)) > clearance
+            return _min_far_distance(r * circle[0], r * circle[1]) > clearance
 
         lo, hi = 0.0, 1.0 / max(np.abs(amp).sum(), 1e-9)
         if feasible(hi):
@@ -278,6 +280,18 @@ class Track:
         s = (i + t) * self.spacing_m % self.length_m
         return i, s, off, heading, kappa
 
+    def offset_within(self, x: float, y: float, hint: int, limit_m: float) -> bool:
+        """Whether ``|road offset| <= limit_m`` at (x, y), as ``project_point(x, y, hint)`` measures the offset.
+
+        Without projecting where the point is nearer than ``limit_m`` to sample ``hint``: the projection's walk starts
+        there and only gets nearer, and its offset is the distance to a line through the sample it stops at, so it is
+        at most that distance (a car's wheels, tested every step, are that near their car's sample most of the time).
+        """
+        dx, dy = x - self._xl[hint % self.n], y - self._yl[hint % self.n]
+        if dx * dx + dy * dy < (limit_m - 1e-6) ** 2:  # the margin covers the rounding of both distances
+            return True
+        return abs(self.project_point(x, y, hint)[2]) <= limit_m
+
     def heading_error(self, yaw_rad: np.ndarray | float, projection: Projection) -> np.ndarray:
         """Car heading minus lane heading, wrapped; positive = car points left of the lane."""
         return wrap_angle(np.asarray(yaw_rad, dtype=np.float64) - projection.heading_rad)
@@ -319,10 +333,27 @@ class Track:
 
     def waypoints(self, x: float, y: float, yaw: float, s_m: float, count: int, spacing_m: float) -> np.ndarray:
         """The next ``count`` lane-center points ahead of arc length s, in the car frame (x fwd, y left)."""
-        s = s_m + spacing_m * np.arange(1, count + 1)
-        p = self.point_at(s, self.lane_offset_m) - np.array([x, y])
+        # point_at's arithmetic, operation for operation, on Python floats (the same IEEE doubles) and numpy's sin and cos:
+        # an RL env asks every step, and numpy's per-call cost on ten points was most of it (the same values, bit for bit)
+        n, sp, off, pi, two_pi = self.n, self.spacing_m, self.lane_offset_m, math.pi, 2 * math.pi
+        xs, ys, hs = self._xl, self._yl, self._hl
+        lerped, headings = [], []
+        for k in range(1, count + 1):
+            f = (s_m + spacing_m * k) % self.length_m / sp
+            i0 = math.floor(f)
+            t = f - i0
+            i0 %= n
+            i1 = (i0 + 1) % n
+            h0 = hs[i0]
+            headings.append((h0 + t * ((hs[i1] - h0 + pi) % two_pi - pi) + pi) % two_pi - pi)
+            lerped.append((xs[i0] * (1 - t) + xs[i1] * t, ys[i0] * (1 - t) + ys[i1] * t))
+        h = np.array(headings, np.float64)
         c, sn = math.cos(yaw), math.sin(yaw)
-        return np.stack([c * p[:, 0] + sn * p[:, 1], -sn * p[:, 0] + c * p[:, 1]], axis=1)
+        out = []
+        for (lx, ly), sin_h, cos_h in zip(lerped, np.sin(h).tolist(), np.cos(h).tolist(), strict=True):
+            px, py = lx - sin_h * off - x, ly + cos_h * off - y
+            out.append((c * px + sn * py, -sn * px + c * py))
+        return np.array(out, np.float64).reshape(count, 2)
 
     def bounds(self, margin_m: float) -> tuple[float, float, float, float]:
         """(x_min, y_min, x_max, y_max) of the centerline grown by a margin."""
@@ -332,15 +363,30 @@ class Track:
 
 
 def _polar(theta: np.ndarray, r0: float, amp: np.ndarray, ks: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return _polar_of(r0, amp, ks, *_harmonics(theta, ks, phase))
+
+
+def _harmonics(theta: np.ndarray, ks: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of every harmonic's angle k θ + phase, (len(θ), len(ks))."""
     arg = ks[None, :] * theta[:, None] + phase[None, :]
-    r = r0 * (1 + (amp * np.cos(arg)).sum(axis=1))
-    dr = r0 * (-(amp * ks * np.sin(arg)).sum(axis=1))
-    ddr = r0 * (-(amp * ks**2 * np.cos(arg)).sum(axis=1))
+    return np.cos(arg), np.sin(arg)
+
+
+def _polar_of(
+    r0: float, amp: np.ndarray, ks: np.ndarray, cos_arg: np.ndarray, sin_arg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """r(θ) = r0 (1 + Σ a_k cos(k θ + φ_k)) and its first two derivatives, from :func:`_harmonics`."""
+    r = r0 * (1 + (amp * cos_arg).sum(axis=1))
+    dr = r0 * (-(amp * ks * sin_arg).sum(axis=1))
+    ddr = r0 * (-(amp * ks**2 * cos_arg).sum(axis=1))
     return r, dr, ddr
 
 
-def _polar_geometry(theta: np.ndarray, r: np.ndarray, dr: np.ndarray, ddr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    c, s = np.cos(theta), np.sin(theta)
+def _polar_geometry(
+    theta: np.ndarray, r: np.ndarray, dr: np.ndarray, ddr: np.ndarray, circle: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(heading, speed, curvature) of the polar curve; ``circle``: (cos θ, sin θ) if computed already."""
+    c, s = circle if circle is not None else (np.cos(theta), np.sin(theta))
     dx, dy = dr * c - r * s, dr * s + r * c
     ddx = ddr * c - 2 * dr * s - r * c
     ddy = ddr * s + 2 * dr * c - r * s
@@ -356,8 +402,23 @@ def _min_far_distance(x: np.ndarray, y: np.ndarray) -> float:
     seg = np.hypot(np.diff(px, append=px[0]), np.diff(py, append=py[0]))
     s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
     total = seg.sum()
-    ds = np.abs(s[:, None] - s[None, :])
-    ds = np.minimum(ds, total - ds)
-    d = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
-    d[ds < 60.0] = np.inf
-    return float(d.min())
+    # np.hypot's least over the far pairs, to the bit, at a tenth of the cost of one (n, n) matrix of it (a track's
+    # generation asks ~17 times): the pairs in blocks of rows that fit the cache, each pair once (i <= j, distances are
+    # symmetric), squares to find the nearest, and hypot of those within 1e-9 (relative) of the least square only —
+    # rounding moves a square by ~1e-16, so the pair of the least hypot is among them
+    blocks, least = [], np.inf
+    for a in range(0, len(px), _FAR_ROWS):
+        ds = np.abs(s[a : a + _FAR_ROWS, None] - s[None, a:])
+        ds = np.minimum(ds, total - ds)
+        dx, dy = px[a : a + _FAR_ROWS, None] - px[None, a:], py[a : a + _FAR_ROWS, None] - py[None, a:]
+        d2 = dx * dx + dy * dy
+        d2[ds < 60.0] = np.inf
+        blocks.append((dx, dy, d2))
+        least = min(least, float(d2.min()))
+    if not math.isfinite(least):
+        return least
+    limit = least * (1 + 1e-9)
+    return min(float(np.hypot(dx[d2 <= limit], dy[d2 <= limit]).min()) for dx, dy, d2 in blocks if d2.min() <= limit)
+
+
+_FAR_ROWS = 64  #: rows of a block of :func:`_min_far_distance` (64 × 512 float64 per array)
