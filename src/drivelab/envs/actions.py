@@ -101,10 +101,13 @@ class DiscreteAction:
 
 
 def _action_index(action: Any, n: int) -> int:
-    a = np.asarray(action)
-    if a.size != 1 or not np.issubdtype(a.dtype, np.integer) and not float(a.reshape(-1)[0]).is_integer():
-        raise ValueError(f"a discrete action is one integer in [0, {n}), got {action!r}")
-    i = int(a.reshape(-1)[0])
+    if type(action) is int or isinstance(action, np.integer):  # what agents hand over (SB3: numpy integers), ~5x cheaper
+        i = int(action)
+    else:
+        a = np.asarray(action)
+        if a.size != 1 or not np.issubdtype(a.dtype, np.integer) and not float(a.reshape(-1)[0]).is_integer():
+            raise ValueError(f"a discrete action is one integer in [0, {n}), got {action!r}")
+        i = int(a.reshape(-1)[0])
     if not 0 <= i < n:
         raise ValueError(f"discrete action {i} is outside [0, {n})")
     return i

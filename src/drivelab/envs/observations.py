@@ -21,13 +21,14 @@ import numpy as np
 from gymnasium import spaces
 
 from drivelab.errors import ConfigError
-from drivelab.sim.avoidance import footprint_half, obstacles_ahead
+from drivelab.sim.avoidance import ObstacleAhead, footprint_half, obstacles_ahead
 from drivelab.sim.scenario import Scenario
 from drivelab.sim.simulator import GroundTruth
 from drivelab.sim.track import Track
 from drivelab.types import Observation
 
 STATE_HIGH = np.array([20.0, 20.0, math.pi], np.float32)  #: |v| m/s, |d| m, |φ| rad bounds of the state vector
+_STATE_LOW = -STATE_HIGH
 WAYPOINT_LIMIT_M = 100.0
 
 
@@ -111,7 +112,7 @@ class StateObservation:
 
     def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
         s = np.array([gt.speed_mps, gt.lateral_offset_m, gt.heading_error_rad], np.float32)
-        return np.clip(s, -STATE_HIGH, STATE_HIGH)
+        return np.minimum(np.maximum(s, _STATE_LOW), STATE_HIGH)  # np.clip's values (NaN too), without its wrapper's cost
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,7 @@ class WaypointsObservation:
 
     def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
         wp = track.waypoints(gt.x_m, gt.y_m, gt.yaw_rad, gt.s_m, self.count, self.spacing_m)
-        return np.clip(wp.reshape(-1), -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M).astype(np.float32)
+        return np.minimum(np.maximum(wp.reshape(-1), -WAYPOINT_LIMIT_M), WAYPOINT_LIMIT_M).astype(np.float32)
 
 
 #: bound of the curvature observation (1/m); drivelab's tracks have curve radii >= 15 m (|κ| <= 0.067)
@@ -200,11 +201,21 @@ class ObstaclesObservation:
         n = len(OBSTACLE_FEATURES) * self.count
         return spaces.Box(-WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M, (n,), np.float32)
 
-    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None = None) -> np.ndarray:
+    def observe(
+        self,
+        frames: Mapping[str, np.ndarray],
+        gt: GroundTruth,
+        track: Track,
+        scenario: Scenario | None = None,
+        ahead: list[ObstacleAhead] | None = None,
+    ) -> np.ndarray:
+        """``ahead``: ``obstacles_ahead(track, scenario, gt)`` where the caller has worked it out already."""
         out = np.zeros((self.count, len(OBSTACLE_FEATURES)), np.float32)
         out[:, 1] = self.range_m
         if scenario is not None and scenario.obstacles:
-            near = [o for o in obstacles_ahead(track, scenario, gt) if -self.behind_m <= o.distance_m <= self.range_m]
+            if ahead is None:
+                ahead = obstacles_ahead(track, scenario, gt)
+            near = [o for o in ahead if -self.behind_m <= o.distance_m <= self.range_m]
             for slot, o in enumerate(near[: self.count]):
                 half_w = footprint_half(scenario.obstacles[o.index].at_time(gt.time_s))[1]
                 out[slot] = (1.0, o.distance_m, o.lateral_m - gt.lateral_offset_m, half_w, o.speed_mps)
@@ -231,17 +242,32 @@ class DictObservation:
     def needs_scenario(self) -> bool:
         return any(getattr(p, "needs_scenario", False) for _, p in self.parts)
 
-    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None = None) -> dict[str, Any]:
+    def observe(
+        self,
+        frames: Mapping[str, np.ndarray],
+        gt: GroundTruth,
+        track: Track,
+        scenario: Scenario | None = None,
+        ahead: list[ObstacleAhead] | None = None,
+    ) -> dict[str, Any]:
         return {
-            k: p.observe(frames, gt, track, scenario) if getattr(p, "needs_scenario", False) else p.observe(frames, gt, track)
+            k: p.observe(frames, gt, track, scenario, ahead) if getattr(p, "needs_scenario", False) else p.observe(frames, gt, track)
             for k, p in self.parts
         }
 
 
-def observe(obs_type: ObservationType, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None) -> Any:
-    """``obs_type.observe``, handing the scenario to the types that see obstacles."""
+def observe(
+    obs_type: ObservationType,
+    frames: Mapping[str, np.ndarray],
+    gt: GroundTruth,
+    track: Track,
+    scenario: Scenario | None,
+    ahead: list[ObstacleAhead] | None = None,
+) -> Any:
+    """``obs_type.observe``, handing the scenario (and ``ahead``, its ``obstacles_ahead`` at ``gt`` if known) to the types
+    that see obstacles."""
     if getattr(obs_type, "needs_scenario", False):
-        return obs_type.observe(frames, gt, track, scenario)  # type: ignore[call-arg]
+        return obs_type.observe(frames, gt, track, scenario, ahead)  # type: ignore[call-arg]
     return obs_type.observe(frames, gt, track)
 
 
