@@ -15,38 +15,132 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from stable_baselines3 import DQN, PPO, SAC
+from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.logger import Logger
 
 from drivelab.errors import ConfigError
 from drivelab.rl.agents import AgentSpec, DQNConfig, PPOConfig, SACConfig
-from drivelab.rl.networks import EXTRACTORS
+from drivelab.rl.networks import EXTRACTORS, VectorExtractor
 
 
-class DoubleDQN(DQN):
-    """DQN whose TD target takes the next action from the online network and its value from the target network."""
+class LeanDQN(DQN):
+    """SB3's DQN with its ε-greedy ``predict`` as SB3 has it, the greedy branch's forward pass called directly where the
+    observation is a batch of vectors (no images): SB3's ``policy.predict`` deep-copies, checks and reshapes the batch
+    first, ~0.2 ms a step, more than the network (the same random draws, the same network, the same actions)."""
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        batch = self._vector_batch(observation)
+        if batch is None:
+            return super().predict(observation, state, episode_start, deterministic)
+        if not deterministic and np.random.rand() < self.exploration_rate:  # DQN.predict's draws, in its order
+            return np.array([self.action_space.sample() for _ in range(len(batch[0]))]), state
+        if self.policy.training:
+            self.policy.set_training_mode(False)
+        with torch.no_grad():
+            q = self.q_net({k: torch.as_tensor(v) for k, v in zip(self._vector_keys, batch, strict=True)})
+        return q.argmax(dim=1).numpy(), state
+
+    def _vector_batch(self, observation: Any) -> list[np.ndarray] | None:
+        """The arrays of a batch of Dict observations of 1-D boxes (what the vectorised env hands over), else None."""
+        keys = getattr(self, "_vector_keys", None)
+        if keys is None:
+            space = self.observation_space
+            parts = space.spaces.values() if isinstance(space, gym.spaces.Dict) else ()
+            vector = bool(parts) and all(isinstance(s, gym.spaces.Box) and len(s.shape) == 1 for s in parts)
+            keys = self._vector_keys = tuple(space.spaces) if vector else ()
+            self._vector_sizes = tuple(space[k].shape[0] for k in keys)
+        if not keys or not isinstance(observation, dict) or observation.keys() != set(keys):
+            return None
+        arrays = [observation[k] for k in keys]
+        n = len(arrays[0]) if isinstance(arrays[0], np.ndarray) else -1
+        if not all(isinstance(a, np.ndarray) and a.shape == (n, size) for a, size in zip(arrays, self._vector_sizes, strict=True)):
+            return None
+        return arrays
+
+
+class DoubleDQN(LeanDQN):
+    """DQN whose TD target takes the next action from the online network and its value from the target network.
+
+    On vector observations (:class:`~drivelab.rl.networks.VectorExtractor`, which has no weights) a gradient step
+    samples the replay as SB3 does — the same two random draws — but builds the scaled feature rows once per batch
+    and feeds the networks' layers directly, instead of SB3's tensor copies and three passes through the extractor:
+    ~25 % of the step, the same numbers to the bit (tests/rl/test_rl_speedups.py)."""
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
+        vectors = self._vector_replay()
         losses = []
         for _ in range(gradient_steps):
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            discounts = data.discounts if data.discounts is not None else self.gamma
+            if vectors is not None:
+                features, next_features, actions, rewards, dones = self._sample_features(batch_size, *vectors)
+                online, target_net, discounts = self.q_net.q_net, self.q_net_target.q_net, self.gamma
+            else:
+                data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+                features, next_features, actions = data.observations, data.next_observations, data.actions
+                rewards, dones = data.rewards, data.dones
+                online, target_net = self.q_net, self.q_net_target
+                discounts = data.discounts if data.discounts is not None else self.gamma
             with torch.no_grad():
-                next_a = self.q_net(data.next_observations).argmax(dim=1, keepdim=True)
-                next_q = torch.gather(self.q_net_target(data.next_observations), 1, next_a)
+                next_a = online(next_features).argmax(dim=1, keepdim=True)
+                next_q = torch.gather(target_net(next_features), 1, next_a)
                 # dones are terminations only: SB3 stores time-limit truncations as not done
-                target = data.rewards + (1 - data.dones) * discounts * next_q
-            q = torch.gather(self.q_net(data.observations), 1, data.actions.long())
+                target = rewards + (1 - dones) * discounts * next_q
+            q = torch.gather(online(features), 1, actions.long())
             loss = F.smooth_l1_loss(q, target)
             losses.append(loss.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            clip_grad_norm(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(losses)))
+
+    def _vector_replay(self) -> tuple[tuple[str, ...], torch.Tensor] | None:
+        """(keys, scale) of the vector extractor where the fast sampling applies (SB3's own Dict replay of float32
+        vectors, no VecNormalize), else None."""
+        buf, extractor = self.replay_buffer, self.q_net.features_extractor
+        if type(buf) is not DictReplayBuffer or self._vec_normalize_env is not None or not isinstance(extractor, VectorExtractor):
+            return None
+        keys = tuple(extractor.vectors.keys)
+        if not keys or set(keys) != set(buf.observations) or any(buf.observations[k].dtype != np.float32 for k in keys):
+            return None
+        return keys, extractor.vectors.scale
+
+    def _sample_features(self, batch_size: int, keys: tuple[str, ...], scale: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """A batch as ``DictReplayBuffer.sample`` draws it, as (features, next features, actions, rewards, dones)."""
+        buf = self.replay_buffer
+        assert isinstance(buf, DictReplayBuffer)
+        rows = np.random.randint(0, buf.buffer_size if buf.full else buf.pos, size=batch_size)
+        envs = np.random.randint(0, high=buf.n_envs, size=(len(rows),))
+
+        def features(store: dict[str, np.ndarray]) -> torch.Tensor:  # what _Scaled.forward makes of the sampled dict
+            return torch.cat([torch.from_numpy(store[k][rows, envs, :]) for k in keys], dim=1) / scale
+
+        dones = buf.dones[rows, envs] * (1 - buf.timeouts[rows, envs])
+        return (
+            features(buf.observations),
+            features(buf.next_observations),
+            torch.from_numpy(buf.actions[rows, envs]),
+            torch.from_numpy(buf.rewards[rows, envs].reshape(-1, 1)),
+            torch.from_numpy(dones).reshape(-1, 1),
+        )
+
+
+def clip_grad_norm(parameters: Any, max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_`` without its multiplication by 1.0 when the norm is within ``max_norm`` (most
+    steps; the product by 1.0 changes no bit): the same gradients."""
+    params = [p for p in parameters if p.grad is not None]
+    total = torch.nn.utils.get_total_norm([p.grad for p in params])
+    if float(torch.clamp(max_norm / (total + 1e-6), max=1.0)) != 1.0:
+        torch.nn.utils.clip_grads_with_norm_(params, max_norm, total)
 
 
 def _space_bytes(space: gym.Space) -> int:
@@ -139,7 +233,7 @@ def build_model(
         gradient_steps=hyper.gradient_steps,
     )
     if isinstance(hyper, DQNConfig):
-        cls = DoubleDQN if hyper.double_dqn else DQN
+        cls = DoubleDQN if hyper.double_dqn else LeanDQN
         model = cls(
             **common,
             target_update_interval=hyper.target_update_interval,

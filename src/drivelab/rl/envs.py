@@ -146,9 +146,37 @@ def make_vec_env(
     spec: AgentSpec, n_envs: int, seed: int, env_id: str | None = None, features_from: str | None = None, **overrides: Any
 ) -> Any:
     """``n_envs`` envs, in subprocesses when more than one (so both cores step them)."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import SubprocVecEnv
 
     fns = [env_factory(spec, env_id, seed, i, features_from, **overrides) for i in range(n_envs)]
     if n_envs == 1:
-        return DummyVecEnv(fns)
+        return in_process_vec_env(fns)
     return SubprocVecEnv(fns, start_method="forkserver")
+
+
+def in_process_vec_env(fns: list[Callable[[], gym.Env]]) -> Any:
+    """SB3's DummyVecEnv without its defensive deep copies of each step's info dicts and observations (~0.1 ms a step
+    on LaneFollow-v0, a third of its own step): the envs hand over new dicts and arrays every step, and everything
+    downstream reads them before the next step. The same transitions, the same infos."""
+    from collections import OrderedDict
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env.util import dict_to_obs
+
+    class InProcessVecEnv(DummyVecEnv):
+        def step_wait(self) -> Any:
+            for i, env in enumerate(self.envs):
+                obs, self.buf_rews[i], terminated, truncated, info = env.step(self.actions[i])
+                self.buf_dones[i] = terminated or truncated
+                info["TimeLimit.truncated"] = truncated and not terminated  # as DummyVecEnv (gymnasium's API in SB3's)
+                if self.buf_dones[i]:
+                    info["terminal_observation"] = obs
+                    obs, self.reset_infos[i] = env.reset()
+                self.buf_infos[i] = info
+                self._save_obs(i, obs)
+            return self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), list(self.buf_infos)
+
+        def _obs_from_buf(self) -> Any:  # a copy of each buffer array (the next step writes into them)
+            return dict_to_obs(self.observation_space, OrderedDict((k, v.copy()) for k, v in self.buf_obs.items()))
+
+    return InProcessVecEnv(fns)

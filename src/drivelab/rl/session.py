@@ -22,6 +22,8 @@ from drivelab.rl.validate import OnValidation, Validator
 
 #: writes a policy into a folder: a checkpoint (``RUN/checkpoint``) or a candidate for validation
 SaveFn = Callable[[Path], None]
+#: seconds between updates of the progress bar's postfix (recent return, lap, ε, best validation)
+POSTFIX_EVERY_S = 0.5
 
 
 def run_card(spec: AgentSpec, opts: TrainOptions, hyper: Any, steps: int, obs_space: Any, act_space: Any) -> dict[str, Any]:
@@ -99,6 +101,7 @@ class TrainingSession:
         self.next_checkpoint_at = (step // opts.checkpoint_every + 1) * opts.checkpoint_every
         self.returns, self.lengths = np.zeros(n_envs), np.zeros(n_envs, int)  # of each env's episode in progress
         self.bar = tqdm(total=steps, initial=step, unit="step", disable=not opts.progress, dynamic_ncols=True, desc=name)
+        self._postfix_at = 0.0  # when show_progress next writes the bar's postfix
 
     def train_wall(self) -> float:
         return self.wall0 + time.perf_counter() - self.started - self.validator.session_s
@@ -128,7 +131,13 @@ class TrainingSession:
         return ended
 
     def show_progress(self, epsilon: float | None) -> None:
-        """The recent episodes' return (and lap on LaneFollow-v0), ε and the best validation beside the bar."""
+        """The recent episodes' return (and lap on LaneFollow-v0), ε and the best validation beside the bar.
+
+        At most every ``POSTFIX_EVERY_S`` (the bar redraws ten times a second at most) and not without a bar: the recent
+        figures read every row of the curve, which at 1,000 episodes cost more than an env step."""
+        if self.bar.disable or time.perf_counter() < self._postfix_at:
+            return
+        self._postfix_at = time.perf_counter() + POSTFIX_EVERY_S
         if self.episodes:
             self.bar.set_postfix_str(
                 f"return {self.curve.recent('return'):.1f}"
