@@ -8,6 +8,7 @@ no Double DQN, so :class:`DoubleDQN` overrides ``train`` with the Double-DQN tar
 from __future__ import annotations
 
 import os
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
@@ -42,9 +43,22 @@ class LeanDQN(DQN):
             return np.array([self.action_space.sample() for _ in range(len(batch[0]))]), state
         if self.policy.training:
             self.policy.set_training_mode(False)
+        obs = {k: torch.from_numpy(v) for k, v in zip(self._vector_keys, batch, strict=True)}
         with torch.no_grad():
-            q = self.q_net({k: torch.as_tensor(v) for k, v in zip(self._vector_keys, batch, strict=True)})
+            scaled = self._scaled()
+            if scaled is not None and all(v.dtype == torch.float32 for v in obs.values()):  # what the extractor would make
+                q = mlp(self.q_net.q_net, torch.cat([obs[k] for k in scaled[0]], dim=1) / scaled[1])
+            else:
+                q = self.q_net(obs)
         return q.argmax(dim=1).numpy(), state
+
+    def _scaled(self) -> tuple[tuple[str, ...], torch.Tensor] | None:
+        """:func:`_scaled_vectors` of the online network's extractor, looked up once per extractor."""
+        extractor = self.q_net.features_extractor
+        cached = self.__dict__.get("_scaled_of")
+        if cached is None or cached[0] is not extractor:
+            cached = self._scaled_of = (extractor, _scaled_vectors(extractor))
+        return cached[1]
 
     def _vector_batch(self, observation: Any) -> list[np.ndarray] | None:
         """The arrays of a batch of Dict observations of 1-D boxes (what the vectorised env hands over), else None."""
@@ -80,7 +94,8 @@ class DoubleDQN(LeanDQN):
         for _ in range(gradient_steps):
             if vectors is not None:
                 features, next_features, actions, rewards, dones = self._sample_features(batch_size, *vectors)
-                online, target_net, discounts = self.q_net.q_net, self.q_net_target.q_net, self.gamma
+                online, target_net = partial(mlp, self.q_net.q_net), partial(mlp, self.q_net_target.q_net)
+                discounts = self.gamma
             else:
                 data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
                 features, next_features, actions = data.observations, data.next_observations, data.actions
@@ -106,13 +121,12 @@ class DoubleDQN(LeanDQN):
     def _vector_replay(self) -> tuple[tuple[str, ...], torch.Tensor] | None:
         """(keys, scale) of the vector extractor where the fast sampling applies (SB3's own Dict replay of float32
         vectors, no VecNormalize), else None."""
-        buf, extractor = self.replay_buffer, self.q_net.features_extractor
-        if type(buf) is not DictReplayBuffer or self._vec_normalize_env is not None or not isinstance(extractor, VectorExtractor):
+        buf, scaled = self.replay_buffer, self._scaled()
+        if type(buf) is not DictReplayBuffer or self._vec_normalize_env is not None or scaled is None:
             return None
-        keys = tuple(extractor.vectors.keys)
-        if not keys or set(keys) != set(buf.observations) or any(buf.observations[k].dtype != np.float32 for k in keys):
+        if set(scaled[0]) != set(buf.observations) or any(buf.observations[k].dtype != np.float32 for k in scaled[0]):
             return None
-        return keys, extractor.vectors.scale
+        return scaled
 
     def _sample_features(self, batch_size: int, keys: tuple[str, ...], scale: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """A batch as ``DictReplayBuffer.sample`` draws it, as (features, next features, actions, rewards, dones)."""
@@ -132,6 +146,27 @@ class DoubleDQN(LeanDQN):
             torch.from_numpy(buf.rewards[rows, envs].reshape(-1, 1)),
             torch.from_numpy(dones).reshape(-1, 1),
         )
+
+
+def _scaled_vectors(extractor: Any) -> tuple[tuple[str, ...], torch.Tensor] | None:
+    """(keys, scale) of a :class:`VectorExtractor`, whose features are its float32 vectors concatenated and divided by
+    the scale (no weights: the online and the target network make the same of a batch), else None."""
+    if not isinstance(extractor, VectorExtractor) or not extractor.vectors.keys:
+        return None
+    return tuple(extractor.vectors.keys), extractor.vectors.scale
+
+
+def mlp(layers: torch.nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``layers(x)`` for SB3's MLPs (Linear and ReLU modules) as the functions their forward passes call, without the
+    module calls' overhead (~15 us a pass of batch 1, a third of it); other modules are called."""
+    for m in layers:
+        if type(m) is torch.nn.Linear:
+            x = F.linear(x, m.weight, m.bias)
+        elif type(m) is torch.nn.ReLU and not m.inplace:
+            x = F.relu(x)
+        else:
+            x = m(x)
+    return x
 
 
 def clip_grad_norm(parameters: Any, max_norm: float) -> None:
