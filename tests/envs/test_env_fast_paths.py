@@ -1,5 +1,5 @@
-"""LaneFollow-v0's step, with its shortcuts (obstacles worked out once a step, lazy worlds, cheaper clips and action
-indices), repeats itself by seed and observes what a fresh observation of the same ground truth sees."""
+"""LaneFollow-v0's step, with its shortcuts (obstacles worked out once a ground truth, lazy worlds, cheaper clips and
+action indices), repeats itself by seed and observes what a fresh observation of the same ground truth sees."""
 
 import numpy as np
 
@@ -7,6 +7,7 @@ from drivelab.envs.actions import CruiseAction, DiscreteAction
 from drivelab.envs.observations import STATE_HIGH, StateObservation, WaypointsObservation, observe
 from drivelab.rl.agents import agent_spec
 from drivelab.rl.envs import make_lane_follow
+from drivelab.sim import avoidance
 
 
 def _same(a, b) -> bool:
@@ -28,6 +29,7 @@ def _rollout(steps: int, check_observations: bool = False) -> tuple[list, int]:
         step = env.step(env.action_space.sample())
         out.append(step)
         if check_observations:  # a fresh observation of the same ground truth: obstacles_ahead worked out again
+            avoidance._LAST_AHEAD = None
             fresh = observe(u.observation_type, {}, u.sim.ground_truth, u.sim.track, u.sim.scenario)
             assert _same(step[0], fresh)
             seen_obstacles += int(step[0]["obstacles"][0] == 1.0)
@@ -39,7 +41,7 @@ def _rollout(steps: int, check_observations: bool = False) -> tuple[list, int]:
 def test_seeded_rollouts_repeat_and_observe_what_a_fresh_observation_sees():
     a, seen = _rollout(700, check_observations=True)
     b, _ = _rollout(700)
-    assert seen > 20  # the passing zone's obstacles were in view, so the shared list was used
+    assert seen > 20  # obstacles were in view, so the passing zone's answer was the observation's
     assert len(a) == len(b) and _same(a, b)
 
 

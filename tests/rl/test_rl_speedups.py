@@ -109,3 +109,13 @@ def test_in_process_vec_env_steps_as_dummy_vec_env():
 
 
 SPEC_ACTIONS = 18  # dqn-avoid's 9 steering values x 2 cruise speeds
+
+
+def test_greedy_action_of_one_observation_is_the_online_networks_argmax():
+    model, env = _model()
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        obs = {k: (v[0] + rng.normal(0, 0.5, v[0].shape)).astype(np.float32) for k, v in env.reset().items()}
+        with torch.no_grad():
+            tensor, _ = model.policy.obs_to_tensor(obs)
+            assert model.greedy_action(obs) == int(model.q_net(tensor).argmax(dim=1)[0])

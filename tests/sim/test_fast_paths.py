@@ -6,8 +6,11 @@ import math
 import numpy as np
 import pytest
 
+from drivelab.sim.avoidance import _obstacles_ahead, obstacles_ahead
+from drivelab.sim.scenario import ScenarioConfig
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.sim.track import Track, _min_far_distance
+from drivelab.sim.vehicle import VehicleConfig
 from drivelab.sim.world import WorldConfig, build_world
 
 
@@ -70,3 +73,17 @@ def test_a_camera_less_simulator_never_paints_its_world_and_a_late_painting_is_t
     fresh = build_world(sim.track, sim.config.world)  # painted from the same kept RNG state, at another moment
     assert all(np.array_equal(a, b) for a, b in zip(sim.world.textures, fresh.textures, strict=True))
     assert np.array_equal(sim.world.panorama, fresh.panorama) and frame.shape == (160, 320, 3)
+
+
+def test_obstacles_ahead_hands_out_what_it_works_out_once_per_ground_truth():
+    sim = Simulator(4, SimConfig(world=WorldConfig(scenery=False), scenario=ScenarioConfig("slow_vehicle", 2)), scenario=None)
+    cones = ScenarioConfig("lane_cones", 3).build(sim.track)
+    for k in range(60):
+        gt = sim.step(0.6, 0.02, 0.0)
+        sc = cones if k % 3 == 0 else sim.scenario  # another scenario on the same track and ground truth: no mix-up
+        first = obstacles_ahead(sim.track, sc, gt)
+        again = obstacles_ahead(sim.track, sc, gt, VehicleConfig())  # an equal car: the kept answer, as a new list
+        assert first == again == _obstacles_ahead(sim.track, sc, gt, VehicleConfig(), 0.5) and first is not again
+        wide = obstacles_ahead(sim.track, sc, gt, clearance_m=1.5)
+        assert wide == _obstacles_ahead(sim.track, sc, gt, VehicleConfig(), 1.5)
+    assert first and first[0].speed_mps > 0  # the moving car, where at_time puts it

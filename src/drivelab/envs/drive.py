@@ -13,7 +13,7 @@ from drivelab.envs.observations import STATE_HIGH, observe
 from drivelab.envs.pool import SimulatorPool
 from drivelab.envs.rewards import CRASH_REASONS, reward_terms
 from drivelab.errors import ConfigError, UnknownNameError
-from drivelab.sim.avoidance import ObstacleAhead, footprint_half, nearest_in_path, obstacles_ahead
+from drivelab.sim.avoidance import footprint_half, nearest_in_path, obstacles_ahead
 from drivelab.sim.scenario import HELDOUT_SCENARIO_SEED_START, SCENARIO_INFO, Scenario, ScenarioConfig
 from drivelab.sim.simulator import GroundTruth, Simulator
 
@@ -110,8 +110,6 @@ class DriveEnv(gym.Env):
         self.sim: Simulator | None = None
         self._route_m: float | None = None
         self._stop_scenario, self._stood_since_s = False, None
-        self._ahead_of: GroundTruth | None = None  # the ground truth that self._ahead was worked out for
-        self._ahead: list[ObstacleAhead] = []
 
     # --- gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -212,21 +210,14 @@ class DriveEnv(gym.Env):
         ahead_m, behind_m = zone
         passing, intrusion = False, 0.0
         half_car_m = self.sim.config.vehicle.width_m / 2
-        for o in self._obstacles_ahead(gt):
+        for o in obstacles_ahead(self.sim.track, self.sim.scenario, gt):
             if o.in_lane and -behind_m <= o.distance_m <= ahead_m:
                 passing = True
             if -CLEARANCE_ALONG_M <= o.distance_m <= CLEARANCE_AHEAD_M:
-                half_w = footprint_half(self.sim.scenario.obstacles[o.index].at_time(gt.time_s))[1]
+                half_w = footprint_half(self.sim.scenario.obstacles[o.index])[1]  # as at any time: it moves along the road only
                 gap = abs(o.lateral_m - gt.lateral_offset_m) - half_w - half_car_m
                 intrusion = max(intrusion, min(1.0, max(0.0, (CLEARANCE_M - gap) / CLEARANCE_M)))
         return passing, intrusion
-
-    def _obstacles_ahead(self, gt: GroundTruth) -> list[ObstacleAhead]:
-        """``obstacles_ahead`` at ``gt``, worked out once: the passing zone and the observation of a step both read it."""
-        if self._ahead_of is not gt:
-            assert self.sim is not None
-            self._ahead_of, self._ahead = gt, obstacles_ahead(self.sim.track, self.sim.scenario, gt)
-        return self._ahead
 
     def _stalled(self, gt: GroundTruth, stall_s: float) -> bool:
         """No metre of progress for ``stall_s`` (the evaluator's stall rule) while nothing blocks the path.
@@ -264,8 +255,7 @@ class DriveEnv(gym.Env):
     def _observe(self, gt: GroundTruth) -> Any:
         assert self.sim is not None
         frames = {n: self.sim.render_camera(n) for n in self.camera_names}
-        ahead = self._ahead if self._ahead_of is gt else None  # the passing zone's, when it looked at this step
-        return observe(self.observation_type, frames, gt, self.sim.track, self.sim.scenario, ahead)
+        return observe(self.observation_type, frames, gt, self.sim.track, self.sim.scenario)
 
     def _info(self, gt: GroundTruth, reason: str | None, terms: dict[str, float]) -> dict[str, Any]:
         assert self.sim is not None

@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from drivelab.errors import ConfigError
-from drivelab.sim.avoidance import ObstacleAhead, footprint_half, obstacles_ahead
+from drivelab.sim.avoidance import footprint_half, obstacles_ahead
 from drivelab.sim.scenario import Scenario
 from drivelab.sim.simulator import GroundTruth
 from drivelab.sim.track import Track
@@ -201,23 +201,13 @@ class ObstaclesObservation:
         n = len(OBSTACLE_FEATURES) * self.count
         return spaces.Box(-WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M, (n,), np.float32)
 
-    def observe(
-        self,
-        frames: Mapping[str, np.ndarray],
-        gt: GroundTruth,
-        track: Track,
-        scenario: Scenario | None = None,
-        ahead: list[ObstacleAhead] | None = None,
-    ) -> np.ndarray:
-        """``ahead``: ``obstacles_ahead(track, scenario, gt)`` where the caller has worked it out already."""
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None = None) -> np.ndarray:
         out = np.zeros((self.count, len(OBSTACLE_FEATURES)), np.float32)
         out[:, 1] = self.range_m
         if scenario is not None and scenario.obstacles:
-            if ahead is None:
-                ahead = obstacles_ahead(track, scenario, gt)
-            near = [o for o in ahead if -self.behind_m <= o.distance_m <= self.range_m]
+            near = [o for o in obstacles_ahead(track, scenario, gt) if -self.behind_m <= o.distance_m <= self.range_m]
             for slot, o in enumerate(near[: self.count]):
-                half_w = footprint_half(scenario.obstacles[o.index].at_time(gt.time_s))[1]
+                half_w = footprint_half(scenario.obstacles[o.index])[1]  # as at any time: it moves along the road only
                 out[slot] = (1.0, o.distance_m, o.lateral_m - gt.lateral_offset_m, half_w, o.speed_mps)
         return np.clip(out.reshape(-1), -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)
 
@@ -242,32 +232,17 @@ class DictObservation:
     def needs_scenario(self) -> bool:
         return any(getattr(p, "needs_scenario", False) for _, p in self.parts)
 
-    def observe(
-        self,
-        frames: Mapping[str, np.ndarray],
-        gt: GroundTruth,
-        track: Track,
-        scenario: Scenario | None = None,
-        ahead: list[ObstacleAhead] | None = None,
-    ) -> dict[str, Any]:
+    def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None = None) -> dict[str, Any]:
         return {
-            k: p.observe(frames, gt, track, scenario, ahead) if getattr(p, "needs_scenario", False) else p.observe(frames, gt, track)
+            k: p.observe(frames, gt, track, scenario) if getattr(p, "needs_scenario", False) else p.observe(frames, gt, track)
             for k, p in self.parts
         }
 
 
-def observe(
-    obs_type: ObservationType,
-    frames: Mapping[str, np.ndarray],
-    gt: GroundTruth,
-    track: Track,
-    scenario: Scenario | None,
-    ahead: list[ObstacleAhead] | None = None,
-) -> Any:
-    """``obs_type.observe``, handing the scenario (and ``ahead``, its ``obstacles_ahead`` at ``gt`` if known) to the types
-    that see obstacles."""
+def observe(obs_type: ObservationType, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track, scenario: Scenario | None) -> Any:
+    """``obs_type.observe``, handing the scenario to the types that see obstacles."""
     if getattr(obs_type, "needs_scenario", False):
-        return obs_type.observe(frames, gt, track, scenario, ahead)  # type: ignore[call-arg]
+        return obs_type.observe(frames, gt, track, scenario)  # type: ignore[call-arg]
     return obs_type.observe(frames, gt, track)
 
 

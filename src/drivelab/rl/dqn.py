@@ -52,6 +52,15 @@ class LeanDQN(DQN):
                 q = self.q_net(obs)
         return q.argmax(dim=1).numpy(), state
 
+    def greedy_action(self, observation: dict[str, np.ndarray]) -> int:
+        """The greedy action of one (unbatched) Dict observation, ``argmax q_net(observation)``: an RL pilot's decision."""
+        batch = {k: np.asarray(v)[None] for k, v in observation.items()}
+        if self._vector_batch(batch) is not None:
+            return int(self.predict(batch, deterministic=True)[0][0])
+        with torch.no_grad():
+            tensor, _ = self.policy.obs_to_tensor(observation)
+            return int(self.q_net(tensor).argmax(dim=1)[0])
+
     def _scaled(self) -> tuple[tuple[str, ...], torch.Tensor] | None:
         """:func:`_scaled_vectors` of the online network's extractor, looked up once per extractor."""
         extractor = self.q_net.features_extractor

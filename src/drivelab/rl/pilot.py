@@ -151,15 +151,8 @@ def _load_policy(ckpt: Path, run: Path, meta: dict[str, Any], spec: Any, obs_typ
     import torch
 
     torch.set_num_threads(1)  # one decision at a time on a small network: extra threads only slow it down (7x on a busy machine)
-    if hasattr(model, "q_net"):  # DQN: argmax of the online network, without predict()'s per-call bookkeeping
-        q_net = model.q_net
-
-        def act(obs: dict[str, Any]) -> Any:
-            with torch.no_grad():
-                tensor, _ = model.policy.obs_to_tensor(obs)
-                return int(q_net(tensor).argmax(dim=1)[0])
-
-        return act
+    if hasattr(model, "greedy_action"):  # DQN: argmax of the online network, without predict()'s per-call bookkeeping
+        return model.greedy_action
 
     def act_sb3(obs: dict[str, Any]) -> Any:
         action, _ = model.predict(obs, deterministic=True)

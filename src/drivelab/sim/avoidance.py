@@ -100,20 +100,40 @@ class ObstacleAhead:
 def obstacles_ahead(
     track: Track, scenario: Scenario, gt: GroundTruth, vehicle: VehicleConfig | None = None, clearance_m: float = 0.5
 ) -> list[ObstacleAhead]:
-    """Every obstacle of ``scenario`` at the time of ``gt``, relative to the car (nearest first)."""
+    """Every obstacle of ``scenario`` at the time of ``gt``, relative to the car (nearest first).
+
+    Worked out once per ground truth: the parts of a drive step (the warning, its estimator, the scenario metrics, an
+    RL pilot's observation, an env's passing zone) ask for the same; the last answer is kept with its arguments (the
+    same objects: a ground truth is frozen) and handed out again as a new list."""
+    global _LAST_AHEAD
     car = vehicle or _DEFAULT_CAR
-    L = track.length_m
-    corridor = car.width_m / 2 + clearance_m
+    last = _LAST_AHEAD
+    if last is not None:
+        (t, sc, g, c, cl), kept = last
+        if t is track and sc is scenario and g is gt and cl == clearance_m and (c is car or c == car):
+            return list(kept)
+    out = _obstacles_ahead(track, scenario, gt, car, clearance_m)
+    _LAST_AHEAD = ((track, scenario, gt, car, clearance_m), tuple(out))
+    return out
+
+
+#: obstacles_ahead's last arguments and answer
+_LAST_AHEAD: tuple[tuple[Track, Scenario, GroundTruth, VehicleConfig, float], tuple[ObstacleAhead, ...]] | None = None
+
+
+def _obstacles_ahead(track: Track, scenario: Scenario, gt: GroundTruth, car: VehicleConfig, clearance_m: float) -> list[ObstacleAhead]:
+    L, lane, t = track.length_m, track.lane_offset_m, gt.time_s
+    corridor, half_length = car.width_m / 2 + clearance_m, car.length_m / 2
     out = []
-    for i, ob0 in enumerate(scenario.obstacles):
-        ob = ob0.at_time(gt.time_s)
-        hs, hw = footprint_half(ob)
-        ahead = (ob.s_m - gt.s_m + L / 2) % L - L / 2  # center to center, wrapped to (-L/2, L/2]
-        rel = ob.lateral_m - track.lane_offset_m
+    for i, ob in enumerate(scenario.obstacles):
+        hs, hw = footprint_half(ob)  # as at any time: a moving obstacle moves along the road only
+        s_m = ob.s_m if ob.speed_mps == 0.0 else ob.s_m + ob.speed_mps * t  # where Obstacle.at_time(t) puts it
+        ahead = (s_m - gt.s_m + L / 2) % L - L / 2  # center to center, wrapped to (-L/2, L/2]
+        rel = ob.lateral_m - lane
         in_lane = abs(rel) - hw < corridor
         in_path = abs(rel - gt.lateral_offset_m) - hw < corridor
-        in_other = abs(rel + 2 * track.lane_offset_m) - hw < corridor  # the other lane's center lies 2 lane offsets across
-        out.append(ObstacleAhead(i, ob.kind, ahead - hs - car.length_m / 2, rel, in_lane, ob.speed_mps, in_path, in_other))
+        in_other = abs(rel + 2 * lane) - hw < corridor  # the other lane's center lies 2 lane offsets across
+        out.append(ObstacleAhead(i, ob.kind, ahead - hs - half_length, rel, in_lane, ob.speed_mps, in_path, in_other))
     out.sort(key=lambda o: o.distance_m)
     return out
 
