@@ -9,7 +9,8 @@ from the same minutes of a shared machine.
   the process's CPU time (less moved by other jobs);
 - training: ``drivelab.rl.train`` of the agent from nothing, seed 0, validation off, steps/s by the run's own clock
   (learning_curve.csv's last episode), the learner's share, and a hash of the final weights: a pure speed-up trains
-  the same weights in both trees.
+  the same weights in both trees; then one validation of the final policy as the trainer runs it every
+  ``--eval-every`` steps (the default tracks and time limit; an obstacle agent on its scenarios), timed, and its score.
 
     python benchmarks/rl_speed.py [--baseline ../main] [--rounds 3] [--env-steps 4000] [--train-steps 8000]
         [--train-envs 1] [--json out.json]
@@ -64,7 +65,7 @@ def env_steps_per_s(agent: str, steps: int) -> dict[str, float]:
     return {"steps_per_s": steps / wall, "cpu_steps_per_s": steps / cpu, "episodes": episodes}
 
 
-def training_steps_per_s(agent: str, steps: int, n_envs: int) -> dict[str, Any]:
+def training_steps_per_s(agent: str, steps: int, n_envs: int, validation: bool) -> dict[str, Any]:
     from drivelab.rl.options import TrainOptions
     from drivelab.rl.train import train
 
@@ -76,6 +77,7 @@ def training_steps_per_s(agent: str, steps: int, n_envs: int) -> dict[str, Any]:
         with (out / "learning_curve.csv").open() as f:
             rows = [r for r in csv.DictReader(f) if r["episode"]]
         weights = hashlib.sha256((out / "checkpoint" / "model.safetensors").read_bytes()).hexdigest()[:12]
+        val = validation_of(agent, out, steps) if validation else {}
     last = rows[-1]  # the trainer's clock at its last episode: the final checkpoint and plot left out
     return {
         "steps_per_s": int(last["env_steps"]) / float(last["wall_s"]),
@@ -83,13 +85,31 @@ def training_steps_per_s(agent: str, steps: int, n_envs: int) -> dict[str, Any]:
         "episodes": len(rows),
         "cpu_s": cpu,
         "weights": weights,
+        **val,
     }
+
+
+def validation_of(agent: str, run: Path, steps: int) -> dict[str, Any]:
+    """One validation of the run's last checkpoint as the trainer's Validator runs it, timed."""
+    from drivelab.rl.agents import agent_spec
+    from drivelab.rl.options import DEFAULT_VAL_MAX_SECONDS, DEFAULT_VAL_TRACKS
+    from drivelab.rl.validate import validate, validate_scenarios
+
+    scenarios = [n for n in dict(agent_spec(agent).env_overrides).get("scenarios", ()) if n != "none"]
+    t = time.perf_counter()
+    if scenarios:
+        score = validate_scenarios(run, "checkpoint", steps, DEFAULT_VAL_TRACKS, scenarios, DEFAULT_VAL_MAX_SECONDS)
+        what = f"DS {score.driving_score:.1f}, {score.collisions} collisions in {score.runs} runs"
+    else:
+        score = validate(run, "checkpoint", steps, DEFAULT_VAL_TRACKS, DEFAULT_VAL_MAX_SECONDS)
+        what = f"{score.clean_laps}/{score.tracks} clean laps, RMSE {score.lateral_rmse_m:.3f} m"
+    return {"validation_s": time.perf_counter() - t, "validation": what}
 
 
 def worker(job: dict[str, Any]) -> dict[str, Any]:
     if job["kind"] == "env":
         return {label: env_steps_per_s(agent, job["steps"]) for label, agent in ENV_SETTINGS.items()}
-    return training_steps_per_s(job["agent"], job["steps"], job["envs"])
+    return training_steps_per_s(job["agent"], job["steps"], job["envs"], job["validation"])
 
 
 def run_job(tree: Path, job: dict[str, Any]) -> dict[str, Any]:
@@ -116,6 +136,7 @@ def main() -> None:
     ap.add_argument("--train-envs", type=int, nargs="+", default=[1], help="--envs of the training runs (default 1)")
     ap.add_argument("--skip-env", action="store_true")
     ap.add_argument("--skip-train", action="store_true")
+    ap.add_argument("--no-validation", action="store_true", help="do not time a validation after each training run")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -127,7 +148,11 @@ def main() -> None:
     trees = {"baseline": args.baseline.resolve(), "this tree": here} if args.baseline else {"this tree": here}
     jobs: list[dict[str, Any]] = [] if args.skip_env else [{"kind": "env", "steps": args.env_steps}]
     if not args.skip_train:
-        jobs += [{"kind": "train", "agent": a, "steps": args.train_steps, "envs": n} for n in args.train_envs for a in TRAIN_AGENTS]
+        jobs += [
+            {"kind": "train", "agent": a, "steps": args.train_steps, "envs": n, "validation": not args.no_validation}
+            for n in args.train_envs
+            for a in TRAIN_AGENTS
+        ]
     results: dict[str, dict[str, list[dict[str, Any]]]] = {t: {} for t in trees}
     loads = [load_average()]
     for r in range(args.rounds):
@@ -173,6 +198,13 @@ def main() -> None:
                 same = {x["weights"] for n in names for x in results[n][key]}
                 cells += f" | {rates[1] / rates[0]:.2f}x | {'yes' if len(same) == 1 else 'NO: ' + ', '.join(sorted(same))}"
             print(f"{key}{cells}")
+        if not args.no_validation:
+            print("\none validation of the final policy (s) | " + " | ".join(names) + " | its score (each tree)")
+            for key in results[names[0]]:
+                if key != "env":
+                    times = [med(results[n][key], "validation_s") for n in names]
+                    scores = sorted({x["validation"] for n in names for x in results[n][key]})
+                    print(f"{key} | " + " | ".join(f"{t:.1f}" for t in times) + f" | {'; '.join(scores)}")
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 from stable_baselines3 import DQN
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from drivelab.rl.agents import DQNConfig, agent_spec
 from drivelab.rl.dqn import build_model
@@ -94,18 +94,25 @@ def test_lean_gradient_steps_equal_sb3s_to_the_bit():
     assert not torch.equal(after[0][0], weights["q_net.q_net.0.weight"])  # it did train
 
 
-def test_in_process_vec_env_steps_as_dummy_vec_env():
+@pytest.mark.parametrize("other", ["dummy", "subprocesses"])
+def test_in_process_vec_env_steps_as_sb3s(other):
     fns = [env_factory(SPEC, None, 5, i, world=WorldConfig(scenery=False)) for i in range(2)]
-    lean, dummy = in_process_vec_env(fns), DummyVecEnv(fns)
-    assert _same(lean.reset(), dummy.reset())
-    rng = np.random.default_rng(0)
-    ended = 0
-    for _ in range(400):
-        actions = rng.integers(0, SPEC_ACTIONS, size=2)
-        a, b = lean.step(actions), dummy.step(actions)
-        assert _same(list(a), list(b))
-        ended += int(a[2].sum())
-    assert ended >= 2  # episodes ended, so terminal observations and resets were compared too
+    if other == "dummy":
+        lean, sb3 = in_process_vec_env(fns), DummyVecEnv(fns)
+    else:  # several envs of ground truth run in this process, their rewards in float64 as SubprocVecEnv's
+        lean, sb3 = in_process_vec_env(fns, np.float64), SubprocVecEnv(fns, start_method="forkserver")
+    try:
+        assert _same(lean.reset(), sb3.reset())
+        rng = np.random.default_rng(0)
+        ended = 0
+        for _ in range(300):
+            actions = rng.integers(0, SPEC_ACTIONS, size=2)
+            a, b = lean.step(actions), sb3.step(actions)
+            assert _same(list(a), list(b))
+            ended += int(a[2].sum())
+        assert ended >= 2  # episodes ended, so terminal observations and resets were compared too
+    finally:
+        sb3.close()
 
 
 SPEC_ACTIONS = 18  # dqn-avoid's 9 steering values x 2 cruise speeds

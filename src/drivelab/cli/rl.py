@@ -22,7 +22,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     t = rl.add_parser("train", help="train an agent into a run folder (checkpoints, learning curve, --resume)")
     t.add_argument("--agent", required=True, help="qlearning, dqn-waypoints, dqn-flatten, dqn-cnn, dqn-pre-cnn or sac (drivelab rl agents)")
     t.add_argument("--steps", type=int, default=None, help="total env steps of the run (default: the agent's)")
-    t.add_argument("--envs", type=int, default=2, help="parallel envs in subprocesses (default 2, one per core)")
+    t.add_argument(
+        "--envs",
+        type=int,
+        default=2,
+        help="parallel envs (default 2): in subprocesses for agents that render a camera (one per core), in this process for "
+        "ground-truth observations (a step costs less than a subprocess's round trip)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, type=Path, help="the run folder")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")

@@ -9,7 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from drivelab.envs import LaneFollowEnv, lane_follow_config
+from drivelab.envs import EnvConfig, LaneFollowEnv, lane_follow_config
 from drivelab.rl.agents import AgentSpec
 from drivelab.rl.foreign import make_foreign
 
@@ -104,19 +104,24 @@ def transform_observation(vf: str, observation: dict[str, Any]) -> dict[str, Any
     return observation
 
 
+def lane_follow_env_config(spec: AgentSpec, **overrides: Any) -> EnvConfig:
+    """The agent's LaneFollow-v0 configuration (``overrides``: EnvConfig fields)."""
+    kw = spec.env_kwargs()
+    vf = kw.pop("vf")
+    image_size = kw.pop("image_size", (84, 84))
+    kw.update(overrides)
+    return lane_follow_config(vf, image_size, **kw)
+
+
 def make_lane_follow(spec: AgentSpec, track: int | None = None, features_from: str | None = None, **overrides: Any) -> gym.Env:
     """LaneFollow-v0 with this agent's observation and actions (a fixed ``track`` or the training pool).
 
     ``features_from``: for a ``pretrained`` agent with a frozen trunk, the model folder whose trunk
     turns the image into features (:class:`PilotNetFeatures`); None: PilotNet's input image (:class:`PilotNetInput`).
     """
-    kw = spec.env_kwargs()
-    vf = kw.pop("vf")
-    image_size = kw.pop("image_size", (84, 84))
-    kw.update(overrides)
     if track is not None:
-        kw["track"] = track
-    env: gym.Env = LaneFollowEnv(config=lane_follow_config(vf, image_size, **kw))
+        overrides["track"] = track
+    env: gym.Env = LaneFollowEnv(config=lane_follow_env_config(spec, **overrides))
     if spec.vf == "pretrained":
         env = PilotNetFeatures(env, features_from) if features_from else PilotNetInput(env)
     return env
@@ -145,19 +150,24 @@ def env_factory(
 def make_vec_env(
     spec: AgentSpec, n_envs: int, seed: int, env_id: str | None = None, features_from: str | None = None, **overrides: Any
 ) -> Any:
-    """``n_envs`` envs, in subprocesses when more than one (so both cores step them)."""
+    """``n_envs`` envs: in subprocesses when more than one and they render (so both cores step them), else in this
+    process — a ground-truth observation's step (~0.2 ms) costs less than a subprocess's round trip, and 2 envs of
+    dqn-avoid trained ~2x faster in this process than in 2 subprocesses (the same transitions either way)."""
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     fns = [env_factory(spec, env_id, seed, i, features_from, **overrides) for i in range(n_envs)]
     if n_envs == 1:
         return in_process_vec_env(fns)
+    if env_id is None and not lane_follow_env_config(spec, **overrides).observation_type().cameras:
+        return in_process_vec_env(fns, np.float64)  # the rewards as SubprocVecEnv hands them over (PPO's scaling reads them)
     return SubprocVecEnv(fns, start_method="forkserver")
 
 
-def in_process_vec_env(fns: list[Callable[[], gym.Env]]) -> Any:
+def in_process_vec_env(fns: list[Callable[[], gym.Env]], reward_dtype: type = np.float32) -> Any:
     """SB3's DummyVecEnv without its defensive deep copies of each step's info dicts and observations (~0.1 ms a step
     on LaneFollow-v0, a third of its own step): the envs hand over new dicts and arrays every step, and everything
-    downstream reads them before the next step. The same transitions, the same infos."""
+    downstream reads them before the next step. The same transitions, the same infos. ``reward_dtype``: DummyVecEnv's
+    float32, or float64 as SubprocVecEnv's (the episode returns and PPO's reward scaling differ in the last bits)."""
     from collections import OrderedDict
 
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -179,4 +189,6 @@ def in_process_vec_env(fns: list[Callable[[], gym.Env]]) -> Any:
         def _obs_from_buf(self) -> Any:  # a copy of each buffer array (the next step writes into them)
             return dict_to_obs(self.observation_space, OrderedDict((k, v.copy()) for k, v in self.buf_obs.items()))
 
-    return InProcessVecEnv(fns)
+    vec = InProcessVecEnv(fns)
+    vec.buf_rews = np.zeros(vec.num_envs, reward_dtype)
+    return vec

@@ -27,7 +27,7 @@ class TrainOptions:
     agent: str  #: a key of :data:`drivelab.rl.agents.AGENTS`
     out: Path  #: the run folder
     steps: int | None = None  #: total env steps of the run (None: the agent's default)
-    n_envs: int = 2  #: parallel envs (subprocesses), so both cores work
+    n_envs: int = 2  #: parallel envs: in subprocesses for agents that render a camera (both cores work), else in this process
     seed: int = 0
     resume: bool = False
     env_id: str | None = None  #: a foreign gymnasium id (e.g. CarRacing-v3) instead of LaneFollow-v0
