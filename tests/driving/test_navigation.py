@@ -13,6 +13,7 @@ from drivelab.data.udacity import COMMAND_CODES, GROUND_TRUTH_COLUMNS, GROUND_TR
 from drivelab.driving import pilot_spec
 from drivelab.driving.navigation import evaluate_routes, navigation_table, plot_routes
 from drivelab.errors import FileFormatError
+from drivelab.sim.route import TASKS as ROUTE_TASKS
 from drivelab.sim.simulator import SimConfig
 from drivelab.sim.world import WorldConfig
 
@@ -20,7 +21,7 @@ NO_SCENERY = SimConfig(world=WorldConfig(scenery=False))
 
 
 def test_the_expert_succeeds_on_every_task_and_the_table_and_map_say_so(tmp_path):
-    evals = evaluate_routes([pilot_spec("expert")], [1, 10001], [0], sim_config=NO_SCENERY, progress=False)
+    evals = evaluate_routes([pilot_spec("expert")], [1, 10001], [0], ROUTE_TASKS, sim_config=NO_SCENERY, progress=False)
     (e,) = evals
     assert len(e.drives) == 6  # 2 towns x 3 tasks x 1 route
     for d in e.drives:

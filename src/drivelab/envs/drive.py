@@ -214,7 +214,7 @@ class DriveEnv(gym.Env):
             if o.in_lane and -behind_m <= o.distance_m <= ahead_m:
                 passing = True
             if -CLEARANCE_ALONG_M <= o.distance_m <= CLEARANCE_AHEAD_M:
-                half_w = footprint_half(self.sim.scenario.obstacles[o.index].at_time(gt.time_s))[1]
+                half_w = footprint_half(self.sim.scenario.obstacles[o.index])[1]  # as at any time: it moves along the road only
                 gap = abs(o.lateral_m - gt.lateral_offset_m) - half_w - half_car_m
                 intrusion = max(intrusion, min(1.0, max(0.0, (CLEARANCE_M - gap) / CLEARANCE_M)))
         return passing, intrusion

@@ -28,6 +28,7 @@ from drivelab.sim.track import Track
 from drivelab.types import Observation
 
 STATE_HIGH = np.array([20.0, 20.0, math.pi], np.float32)  #: |v| m/s, |d| m, |φ| rad bounds of the state vector
+_STATE_LOW = -STATE_HIGH
 WAYPOINT_LIMIT_M = 100.0
 
 
@@ -111,7 +112,7 @@ class StateObservation:
 
     def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
         s = np.array([gt.speed_mps, gt.lateral_offset_m, gt.heading_error_rad], np.float32)
-        return np.clip(s, -STATE_HIGH, STATE_HIGH)
+        return np.minimum(np.maximum(s, _STATE_LOW), STATE_HIGH)  # np.clip's values (NaN too), without its wrapper's cost
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,7 @@ class WaypointsObservation:
 
     def observe(self, frames: Mapping[str, np.ndarray], gt: GroundTruth, track: Track) -> np.ndarray:
         wp = track.waypoints(gt.x_m, gt.y_m, gt.yaw_rad, gt.s_m, self.count, self.spacing_m)
-        return np.clip(wp.reshape(-1), -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M).astype(np.float32)
+        return np.minimum(np.maximum(wp.reshape(-1), -WAYPOINT_LIMIT_M), WAYPOINT_LIMIT_M).astype(np.float32)
 
 
 #: bound of the curvature observation (1/m); drivelab's tracks have curve radii >= 15 m (|κ| <= 0.067)
@@ -206,7 +207,7 @@ class ObstaclesObservation:
         if scenario is not None and scenario.obstacles:
             near = [o for o in obstacles_ahead(track, scenario, gt) if -self.behind_m <= o.distance_m <= self.range_m]
             for slot, o in enumerate(near[: self.count]):
-                half_w = footprint_half(scenario.obstacles[o.index].at_time(gt.time_s))[1]
+                half_w = footprint_half(scenario.obstacles[o.index])[1]  # as at any time: it moves along the road only
                 out[slot] = (1.0, o.distance_m, o.lateral_m - gt.lateral_offset_m, half_w, o.speed_mps)
         return np.clip(out.reshape(-1), -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)
 

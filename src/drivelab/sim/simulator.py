@@ -123,8 +123,7 @@ class Simulator:
             )
             self.track = self.world.track
         self.cameras = {c.name: Camera(c) for c in self.config.cameras}
-        mesh = SceneMesh(self.world.objects, self.world.sun_dir)
-        self._renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
+        self._camera_renderers: dict[str, CameraRenderer] | None = None  # built on the first frame (an RL env may never render)
         self._topdown: dict[tuple[int, float], TopDownRenderer] = {}
         self.vehicle = Vehicle(self.config.vehicle)
         self._static = self._collision_set(self.world.objects)
@@ -140,6 +139,14 @@ class Simulator:
         self.planned_route = self.route = route
         self.track = route.track
         return self.reset()
+
+    @property
+    def _renderers(self) -> dict[str, CameraRenderer]:
+        """The cameras' renderers, with the static scenery's mesh and the world's pictures, made when first asked for."""
+        if self._camera_renderers is None:
+            mesh = SceneMesh(self.world.objects, self.world.sun_dir)
+            self._camera_renderers = {n: CameraRenderer(c, self.world, mesh) for n, c in self.cameras.items()}
+        return self._camera_renderers
 
     # --- scenario: the dynamic layer ----------------------------------------------------------
     def set_scenario(self, scenario: Scenario | ScenarioConfig | None) -> Scenario:
@@ -261,7 +268,7 @@ class Simulator:
             half = tr.road_half_width_m
             off_road = False
             for wx, wy in self.vehicle.wheels():
-                if abs(tr.project_point(wx, wy, i)[2]) > half:
+                if not tr.offset_within(wx, wy, i, half):
                     off_road = True
                     break
         if self._s_prev is not None and not keep_progress:
@@ -317,7 +324,14 @@ class Simulator:
 
     def _obstacle_hit(self) -> int:
         """Index of the first scenario obstacle the car's body overlaps, -1 when none (no cost without obstacles)."""
-        if len(self._dynamic[0]) == 0:
+        o, _, reach = self._dynamic
+        if len(o) == 0:
+            return -1
+        # most steps no obstacle is near: a few float operations say so (1e-6 m wider than the test's circles, so they
+        # never skip what it would test) instead of its array operations
+        st, car_m = self.vehicle.state, self._car_reach_m + 1e-6
+        x, y = st.x_m, st.y_m
+        if all((ox - x) ** 2 + (oy - y) ** 2 >= (r + car_m) ** 2 for (ox, oy), r in zip(o.xy.tolist(), reach.tolist(), strict=True)):
             return -1
         return self._first_hit(*self._dynamic)
 
