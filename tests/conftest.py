@@ -1,4 +1,5 @@
 import os
+import sys
 
 import cv2
 import pytest
@@ -6,6 +7,13 @@ import pytest
 # tests run on 2 cores beside other work; keep OpenCV from oversubscribing them
 cv2.setNumThreads(1)
 os.environ.setdefault("TQDM_DISABLE", "1")
+# and torch: in N test processes (pytest -n N, make test's 2), each its share of the cores. Torch's default is a thread
+# per core in every process, and OpenMP threads that spin while they wait: two processes training side by side on 2
+# cores then ran the same tiny training 5x slower than with a thread each. Read when torch is first imported, here and
+# in the processes the tests start (the commands run as subprocesses, their data loaders).
+_TEST_PROCESSES = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _TEST_PROCESSES > 1:
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // _TEST_PROCESSES)))
 
 
 @pytest.fixture(scope="session")
@@ -29,14 +37,28 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory):
     return root / "model"
 
 
-@pytest.fixture(scope="module")
-def ray_local():
-    """A local Ray instance of 2 CPUs for a test module, started as drivelab starts one (on loopback)."""
+@pytest.fixture(scope="session")
+def _ray_module():
     ray = pytest.importorskip("ray")
-    from drivelab._ray import init_ray
-
+    yield ray
     if ray.is_initialized():
         ray.shutdown()
-    init_ray(None, 2)
-    yield ray
-    ray.shutdown()
+
+
+@pytest.fixture
+def ray_local(_ray_module):
+    """A local Ray instance of 2 CPUs, started as drivelab starts one (on loopback). Tests that use it one after the
+    other share it (a start takes 5-10 s); it is shut down after the last of them (an idle instance's processes take a
+    few % of a core), and a test that shuts it down itself (the two-node cluster's) leaves the next a fresh one."""
+    from drivelab._ray import init_ray
+
+    if not _ray_module.is_initialized():
+        init_ray(None, 2)
+    return _ray_module
+
+
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
+    if "ray_local" in item.fixturenames and (nextitem is None or "ray_local" not in nextitem.fixturenames):
+        ray = sys.modules.get("ray")
+        if ray is not None and ray.is_initialized():
+            ray.shutdown()
