@@ -8,7 +8,7 @@ import pytest
 
 from drivelab.agv.pilot import PILOT_CARD, PilotCard
 from drivelab.cli.agv_build import BUILD_CARD, BuildConfig, build, steps
-from drivelab.errors import FileFormatError
+from drivelab.errors import DrivelabError, FileFormatError
 
 TINY = BuildConfig(
     tracks="2-3",
@@ -46,7 +46,7 @@ def test_the_recipe_is_the_documented_one() -> None:
             BuildConfig(perception_max_seconds=bad)
 
 
-def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_interruption(tmp_path, capfd) -> None:  # noqa: ANN001
+def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_interruption_or_a_failed_step(tmp_path, capfd) -> None:  # noqa: ANN001
     from drivelab.driving.pilots import pilot_spec
 
     out = tmp_path / "build"
@@ -79,27 +79,28 @@ def test_a_tiny_build_makes_a_pilot_with_two_perceptions_and_goes_on_after_an_in
     with pytest.raises(FileFormatError, match="jobs: 2 then, 1 now"):  # the later steps would read one part of two
         build(out, TINY, jobs=1)
 
-    # interrupted in perc3: its step not recorded, a partial folder left; the rerun redoes it (and what follows) only
+    # interrupted in perc3: its step not recorded, a partial folder left
     for name in ("perc3", "passing"):
         del card["steps"][name]
     (out / BUILD_CARD).write_text(json.dumps(card))
     (out / "perc3" / "model.json").unlink()
+    # a step that fails (here perc3: a recording it reads lost its labels) stops the build, naming the command, and
+    # keeps the steps before it
+    labels = out / "dag2" / "1" / "obstacles.csv"
+    labels.rename(labels.with_suffix(".away"))
+    with pytest.raises(DrivelabError, match="step 'perc3' failed: drivelab agv train-perception"):
+        build(out, TINY, jobs=2)
+    assert list(json.loads((out / BUILD_CARD).read_text())["steps"]) == [s.name for s in steps(TINY, 2)][:7]
+    labels.with_suffix(".away").rename(labels)
+    # the rerun redoes perc3 (its partial folder removed first) and what follows, only
+    (out / "perc3").mkdir(exist_ok=True)
     (out / "perc3" / "partial.bin").write_bytes(b"x")
+    capfd.readouterr()
     build(out, TINY, jobs=2)
     text = capfd.readouterr().out
     assert text.count("— done") == 7 and "[8/9] perc3" in text and "[9/9] passing" in text
     assert (out / "perc3" / "model.json").exists() and not (out / "perc3" / "partial.bin").exists()
     assert list(json.loads((out / BUILD_CARD).read_text())["steps"])[-2:] == ["perc3", "passing"]
-
-
-def test_a_failing_step_keeps_the_steps_before_it(tmp_path) -> None:  # noqa: ANN001
-    from drivelab.errors import DrivelabError
-
-    out = tmp_path / "build"
-    bad = BuildConfig(**{**TINY.__dict__, "tracks": "2", "val_tracks": "5"})  # the threshold's tracks = the trained ones
-    with pytest.raises(DrivelabError, match="step 'perc' failed: drivelab agv train-perception"):
-        build(out, bad, jobs=1)
-    assert list(json.loads((out / BUILD_CARD).read_text())["steps"]) == ["rec"]
 
 
 def test_a_build_begun_with_the_old_time_limits_goes_on_and_its_remaining_perception_trains_every_epoch(tmp_path) -> None:  # noqa: ANN001
