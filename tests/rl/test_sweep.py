@@ -16,9 +16,11 @@ from drivelab.rl.sweep import SweepOptions, read_records, sweep  # noqa: E402
 from drivelab.rl.sweep_report import mean_std  # noqa: E402
 from drivelab.rl.train import train  # noqa: E402
 
-# a tiny sweep: 300 env steps of dqn-waypoints (learning from step 100 or 200), validated at 150 and 300 on one track for 3 s
+# a tiny sweep: 300 env steps of dqn-waypoints (learning from step 100 or 200), validated at 150 and 300 on one track for 3 s;
+# a trial checkpoints when it ends or is stopped (the default --checkpoint-every, 10 000, is past its end): each checkpoint
+# plots the learning curve, seconds of a trial this short
 TINY = ["--agents", "dqn-waypoints", "--steps", "300", "--eval-every", "150", "--val-tracks", "9990", "--val-seconds", "3"]
-TINY += ["--buffer", "1000", "--checkpoint-every", "150", "--cpus", "2", "--no-progress"]
+TINY += ["--buffer", "1000", "--cpus", "2", "--no-progress"]
 
 
 def _csv(path):
@@ -36,7 +38,6 @@ def _trial_options(out, seed, learning_starts, **kw):
         seed=seed,
         buffer_size=1000,
         hyper_overrides=(("learning_starts", learning_starts),),
-        checkpoint_every=150,
         progress=False,
         eval_every=150,
         val_tracks=(9990,),
@@ -92,28 +93,24 @@ def test_hyper_overrides_are_converted_checked_and_the_run_records_them(tmp_path
         train(TrainOptions(agent="dqn-waypoints", out=out, buffer_size=10, hyper_overrides=(("buffer_size", 20),)))
 
 
-def test_a_tiny_sweep_on_local_ray_tables_mean_and_std_over_seeds_plots_and_resumes_without_rerunning(tmp_path, capsys):
+def test_a_tiny_sweep_on_local_ray_tables_mean_and_std_over_seeds_plots_and_resumes_without_rerunning(tmp_path, capsys, ray_local):  # noqa: ARG001 - the instance the sweep runs on
+    # two settings of one seed, then resumed with two more seeds of one setting: one interrupted, one not begun (four
+    # trials in all, two at a time on the 2 CPUs)
     out = tmp_path / "sweep"
-    grid = ["--grid", "learning_starts=100,200"]
-    assert main(["rl", "sweep", *TINY, "--seeds", "0-1", *grid, "--out", str(out)]) == 0
+    assert main(["rl", "sweep", *TINY, "--seeds", "0", "--grid", "learning_starts=100,200", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "4/4 trials recorded (4 run by this call)" in printed and "| dqn-waypoints | `learning_starts=100` | 0 1 |" in printed
+    assert "2/2 trials recorded (2 run by this call)" in printed and "| dqn-waypoints | `learning_starts=100` | 0 |" in printed
 
     rows = _csv(out / "sweep.csv")
     assert [(r["setting"], r["learning_starts"], r["seeds"], r["n"]) for r in rows] == [
-        ("learning_starts=100", "100", "0 1", "2"),
-        ("learning_starts=200", "200", "0 1", "2"),
+        ("learning_starts=100", "100", "0", "1"),
+        ("learning_starts=200", "200", "0", "1"),
     ]
     trials = _csv(out / "sweep_trials.csv")
-    assert len(trials) == 4 and {t["seed"] for t in trials} == {"0", "1"}
-    for row in rows:  # mean and sample std over the seeds, of every figure
-        mine = [t for t in trials if t["setting"] == row["setting"]]
-        for key in ("best_rmse_m", "best_clean_laps", "env_steps_per_s", "wall_min", "last_autonomy_pct"):
-            values = [float(t[key]) for t in mine]
-            assert float(row[f"{key}_mean"]) == pytest.approx(np.mean(values), abs=1e-6)
-            assert float(row[f"{key}_std"]) == pytest.approx(np.std(values, ddof=1), abs=1e-6)
-    first = rows[0]
-    assert f"{float(first['best_rmse_m_mean']):.3f} ± {float(first['best_rmse_m_std']):.3f}" in (out / "sweep.md").read_text()
+    assert [(t["setting"], t["seed"]) for t in trials] == [("learning_starts=100", "0"), ("learning_starts=200", "0")]
+    for row, trial in zip(rows, trials, strict=True):  # one seed: its figures, and no spread
+        assert float(row["best_rmse_m_mean"]) == pytest.approx(float(trial["best_rmse_m"]), abs=1e-6)
+        assert np.isnan(float(row["best_rmse_m_std"]))
     assert mean_std([1.0, 2.0, 4.0]) == pytest.approx((7 / 3, np.std([1, 2, 4], ddof=1)))
     assert mean_std([3.0])[0] == 3.0 and np.isnan(mean_std([3.0])[1])
 
@@ -124,6 +121,10 @@ def test_a_tiny_sweep_on_local_ray_tables_mean_and_std_over_seeds_plots_and_resu
     assert [v[0] for v in rec["curve"]["validations"]] == [150, 300] and rec["curve"]["episodes"]
     run = out / "runs" / rec["trial"]
     assert json.loads((run / "run.json").read_text())["hyper"]["learning_starts"] == 100
+    assert (
+        json.loads((out / "runs" / "dqn-waypoints__learning_starts=200__seed=0" / "run.json").read_text())["hyper"]["learning_starts"]
+        == 200
+    )
     # the trial is the run drivelab rl train makes with the same options: deterministic by seed, in Ray or not
     alone = tmp_path / "alone"
     train(_trial_options(alone, 0, 100))
@@ -138,20 +139,42 @@ def test_a_tiny_sweep_on_local_ray_tables_mean_and_std_over_seeds_plots_and_resu
     train(_trial_options(partial, 2, 100, stop_after=152))  # past the validation at 150; a multiple of train_freq (4)
     with pytest.raises(ConfigError, match="already holds a sweep; use --resume"):
         sweep(SweepOptions(agents=("dqn-waypoints",), seeds=(0,), out=out))
-    assert main(["rl", "sweep", *TINY, "--seeds", "0-2", *grid, "--out", str(out), "--steps", "400", "--resume"]) == 2
+    assert (
+        main(["rl", "sweep", *TINY, "--seeds", "0-2", "--grid", "learning_starts=100", "--out", str(out), "--steps", "400", "--resume"])
+        == 2
+    )
     assert "cannot resume: the sweep was run with steps = 300, this call gives 400" in capsys.readouterr().err
     before = {name: (out / "trials" / f"{name}.json").read_bytes() for name in records}
     curves = {name: (out / "runs" / name / "learning_curve.csv").read_bytes() for name in records}
     assert main(["rl", "sweep", *TINY, "--seeds", "0-2", "--grid", "learning_starts=100", "--out", str(out), "--resume"]) == 0
-    assert "3/3 trials recorded (1 run by this call)" in capsys.readouterr().out
-    assert [p.name for p in (out / "tune" / "session_2").iterdir() if p.is_dir()] == [partial.name]  # only the missing trial ran
+    assert "3/3 trials recorded (2 run by this call)" in capsys.readouterr().out
+    fresh = "dqn-waypoints__learning_starts=100__seed=1"
+    assert sorted(p.name for p in (out / "tune" / "session_2").iterdir() if p.is_dir()) == [
+        fresh,
+        partial.name,
+    ]  # only the missing trials ran
     assert before == {name: (out / "trials" / f"{name}.json").read_bytes() for name in records}
     assert curves == {name: (out / "runs" / name / "learning_curve.csv").read_bytes() for name in records}
-    resumed = read_records(out)[partial.name]
+    records = read_records(out)
+    resumed = records[partial.name]
     assert resumed["resumed"] == 1 and resumed["env_steps"] == 300  # continued from its checkpoint at 152, not started over
     assert [v[0] for v in resumed["curve"]["validations"]] == [150, 300]
+    assert records[fresh]["resumed"] == 0 and records[fresh]["env_steps"] == 300
     (row,) = _csv(out / "sweep.csv")
     assert (row["setting"], row["seeds"], row["n"]) == ("learning_starts=100", "0 1 2", "3")
-    rmse = [read_records(out)[f"dqn-waypoints__learning_starts=100__seed={s}"]["best_rmse_m"] for s in (0, 1, 2)]
+    mine = [t for t in _csv(out / "sweep_trials.csv") if t["setting"] == "learning_starts=100"]
+    assert sorted(t["seed"] for t in mine) == ["0", "1", "2"]
+    for key in (
+        "best_rmse_m",
+        "best_clean_laps",
+        "env_steps_per_s",
+        "wall_min",
+        "last_autonomy_pct",
+    ):  # mean and sample std over the seeds, of every figure
+        values = [float(t[key]) for t in mine]
+        assert float(row[f"{key}_mean"]) == pytest.approx(np.mean(values), abs=1e-6)
+        assert float(row[f"{key}_std"]) == pytest.approx(np.std(values, ddof=1), abs=1e-6)
+    rmse = [records[f"dqn-waypoints__learning_starts=100__seed={s}"]["best_rmse_m"] for s in (0, 1, 2)]
     assert float(row["best_rmse_m_mean"]) == pytest.approx(np.mean(rmse), abs=1e-6)
     assert float(row["best_rmse_m_std"]) == pytest.approx(np.std(rmse, ddof=1), abs=1e-6)
+    assert f"{float(row['best_rmse_m_mean']):.3f} ± {float(row['best_rmse_m_std']):.3f}" in (out / "sweep.md").read_text()
