@@ -106,11 +106,11 @@ _worker_runner: EpisodeRunner | None = None
 
 def _init_worker(caller_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the caller stops the pool
+    _exit_with(caller_pid)  # first: a caller killed while this worker imports torch (seconds) leaves it no work to start
     _one_thread_each()
     global _worker_runner
     _worker_runner = EpisodeRunner()
     atexit.register(_worker_runner.close)
-    _exit_with(caller_pid)
 
 
 def _one_thread_each() -> None:
