@@ -1,3 +1,4 @@
+import multiprocessing
 import os
 import sys
 
@@ -14,6 +15,10 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 _TEST_PROCESSES = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _TEST_PROCESSES > 1:
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // _TEST_PROCESSES)))
+# The episode pools' and data loaders' workers fork from one forkserver per test process (drivelab's start method):
+# with drivelab's episode engine, its dataset, torch and OpenCV imported there once, each pool's workers start at once
+# instead of importing them again (a pool of 2 took 8-12 s to drive two 0.5 s episodes, 2 s with them preloaded).
+multiprocessing.set_forkserver_preload(["drivelab.driving.backends", "drivelab.driving.pilots", "drivelab.data.dataset"])
 
 
 @pytest.fixture(scope="session")
