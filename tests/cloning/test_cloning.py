@@ -38,13 +38,13 @@ def test_a_tiny_batch_overfits():
     y = torch.rand(16, 1) - 0.5
     opt = torch.optim.Adam(model.parameters(), 1e-3)
     first = None
-    for _ in range(150):
+    for _ in range(40):  # the loss is under a tenth of its first value by step ~6, under a hundredth by ~20
         opt.zero_grad()
         loss = torch.nn.functional.mse_loss(model(x), y)
         loss.backward()
         opt.step()
         first = first if first is not None else loss.item()
-    assert loss.item() < first / 10
+    assert loss.item() < first / 100
 
 
 @pytest.fixture(scope="module")
