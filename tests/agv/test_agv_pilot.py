@@ -959,13 +959,14 @@ def test_a_tiny_recording_trains_a_pilot_that_evaluate_recognises_and_drives(tmp
     from drivelab.agv.trace import TRACE_COLUMNS
     from drivelab.sim.scenario import build_scenario
 
-    def traced(*window: str) -> list[dict[str, str]]:
-        assert main(["agv", "trace", str(out), "--track", "2", "--scenario", "lane_box", "--no-scenery", "--out",
+    def traced(*window: str, scenario: str = "lane_box") -> list[dict[str, str]]:
+        assert main(["agv", "trace", str(out), "--track", "2", "--scenario", scenario, "--no-scenery", "--out",
                      str(tmp_path / "trace.csv"), *window]) == 0  # fmt: skip
         with open(tmp_path / "trace.csv", newline="") as f:
             return list(csv.DictReader(f))
 
-    rows = traced("--from-s", "0.5", "--until-s", "2")
+    # a window of the run (the whole run is driven: on road_blocked's 60 m route, the shortest, ~900 steps, not ~1900)
+    rows = traced("--from-s", "0.5", "--until-s", "2", scenario="road_blocked")
     assert tuple(rows[0]) == TRACE_COLUMNS and len(rows) == 46  # 0.5-2.0 s at 30 steps/s, both ends in
     assert float(rows[0]["time_s"]) == pytest.approx(0.5, abs=1e-3) and float(rows[-1]["time_s"]) == pytest.approx(2.0, abs=1e-3)
     assert {r["perception"] for r in rows} == {"lane"} and {r["warning"] for r in rows} <= {"clear", "warning", "stop"}
