@@ -51,15 +51,17 @@ def test_a_model_trained_on_a_straight_road_fails_on_a_curvy_track(tmp_path):
     from drivelab.sim.track import Track
     from drivelab.sim.world import WorldConfig
 
-    cfg = SimConfig(world=WorldConfig(scenery=False))
-    sim = Simulator(0, cfg, track=Track.circle(5000.0))  # a straight road, for all the camera can tell
+    # a straight road, for all the camera can tell (0.4 m off a straight line 40 m ahead); its ground at 1 m a pixel, about as
+    # coarse as a circle of 5 km got (its 10 km texture is capped at 12 000 px a side: 10 s to build, this one 1.5 s)
+    cfg = SimConfig(world=WorldConfig(scenery=False, texture_m_per_px=1.0))
+    sim = Simulator(0, cfg, track=Track.circle(2000.0))
     rec = Recorder(tmp_path / "straight", clock_start=datetime(2026, 1, 1))
     drive(sim, ExpertPilot(), laps=None, max_seconds=8.0, parts=[RecorderPart(rec)], progress=False)
     rec.close()
     train(
         [tmp_path / "straight"], tmp_path / "m", TrainConfig(epochs=2, batch=32, workers=0, val=0.0), progress=False, log_fn=lambda m: None
     )
-    ev = evaluate_pilot(ModelPilot.load(tmp_path / "m"), [10000], laps=1, max_seconds=60.0)
+    ev = evaluate_pilot(ModelPilot.load(tmp_path / "m"), [10000], laps=1, max_seconds=20.0)  # it needs help within seconds
     assert ev.results[0].interventions > 0 and ev.results[0].autonomy_pct < 99.0
 
 
