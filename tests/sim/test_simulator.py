@@ -57,8 +57,9 @@ def _gray_columns(row: np.ndarray) -> np.ndarray:
 
 
 def test_lane_lines_converge_toward_the_horizon():
-    straight = Track.circle(3000.0)  # practically straight over the camera's view
-    sim = Simulator(0, SimConfig(world=WorldConfig(scenery=False)), track=straight)
+    straight = Track.circle(2000.0)  # practically straight over the camera's view (0.4 m off a straight line 40 m ahead)
+    # its ground at 0.5 m/px, what a 3 km circle got (a 6 km texture capped at 12 000 px a side): 2.5 s to build, not 7 s
+    sim = Simulator(0, SimConfig(world=WorldConfig(scenery=False, texture_m_per_px=0.5)), track=straight)
     img = sim.render(["center"])["center"]
     cam = sim.cameras["center"]
     widths, centers = [], []
