@@ -2,11 +2,13 @@
 
 import math
 import warnings
+from unittest import mock
 
 import cv2
 import numpy as np
 import pytest
 
+from drivelab.sim import simulator as simmod
 from drivelab.sim.camera import CameraConfig
 from drivelab.sim.render import CameraRenderer
 from drivelab.sim.scenario import Obstacle, Scenario
@@ -14,13 +16,24 @@ from drivelab.sim.scene import SceneMesh
 from drivelab.sim.shadows import object_shadow
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.sim.track import Track
-from drivelab.sim.world import WorldConfig, WorldObjects
+from drivelab.sim.world import World, WorldConfig, WorldObjects, build_world
 
 BIG = (CameraConfig(name="center", width_px=320, height_px=160),)
 
 
+_CIRCLE_WORLDS: dict[WorldConfig, World] = {}
+
+
 def _sim(shadows: bool = False, cameras: tuple = BIG) -> Simulator:
-    return Simulator(0, SimConfig(world=WorldConfig(scenery=False, shadows=shadows), cameras=cameras), track=Track.circle(300.0))
+    """A simulator on a 300 m circle. Its world (a 680 m ground texture: seconds to build) is built once per world
+    config and shared by the simulators, as ``load_world`` shares a track's world (read only: the simulator's state,
+    scenario and renderers are its own)."""
+    cfg = SimConfig(world=WorldConfig(scenery=False, shadows=shadows), cameras=cameras)
+    if cfg.world not in _CIRCLE_WORLDS:
+        _CIRCLE_WORLDS[cfg.world] = build_world(Track.circle(300.0), cfg.world)
+    world = _CIRCLE_WORLDS[cfg.world]
+    with mock.patch.object(simmod, "build_world", lambda track, config: world):
+        return Simulator(0, cfg, track=world.track)
 
 
 def _objects(*rows: tuple[str, np.ndarray, float, tuple, tuple]) -> WorldObjects:
