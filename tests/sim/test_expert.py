@@ -6,7 +6,9 @@ from drivelab.sim.expert import ExpertConfig, ExpertDriver
 from drivelab.sim.simulator import SimConfig, Simulator
 from drivelab.sim.world import WorldConfig
 
-FAST = SimConfig(world=WorldConfig(scenery=False))
+# the expert reads the ground truth only: no camera renders, so its world's ground is drawn at the coarsest resolution
+# (1 m/px, not 0.08: ~150 times fewer pixels, a third of the time of a lap test; the physics are the same)
+FAST = SimConfig(world=WorldConfig(scenery=False, texture_m_per_px=1.0))
 
 
 @pytest.mark.parametrize("track", list(range(0, 1000, 100)) + list(range(10000, 10010)))
