@@ -151,7 +151,7 @@ def test_the_lane_head_learns_the_other_lanes_label_on_mirrored_frames() -> None
     x = rng.integers(0, 30, (240, 3, 80, 160), dtype=np.uint8)
     x[:, :, :, :80] += 200
     y = np.tile(np.array([[0.0, 1.0, 1.0, 0.25, 0.0, 1.0]], np.float32), (240, 1))
-    net, m = P.train(x, y, epochs=12, progress=False)
+    net, m = P.train(x, y, epochs=6, progress=False)  # seeded: 1 epoch reads mirrored frames 0 % right, 2 epochs 100 %
     assert P.architecture_of(net) == "obstacle-net-v2"
     assert m["val_lane_accuracy"] > 0.9 and m["val_lane_mirrored_accuracy"] > 0.9
     v1, _ = P.train(x, y, epochs=1, progress=False, lane=False)
@@ -244,8 +244,10 @@ def test_bend_drives_are_the_tightest_approaches_of_the_pool_and_bad_requests_ar
     tracks = list(dict.fromkeys(d.track for d in drives))
     assert len(tracks) == 2 and 101 not in tracks and [d.scenario for d in drives] == ["lane_box", "lane_cones"] * 2
 
+    tracks_of = {t: Track.generate(t) for t in pool}  # each generated once (scored ~50 times)
+
     def score(t: int, name: str, s: int) -> float:
-        track = Track.generate(t)
+        track = tracks_of[t]
         return approach_curvature_inv_m(track, ScenarioConfig(name, s).build(track))
 
     box = {t: max(score(t, "lane_box", s) for s in seeds) for t in (100, 102, 103)}
