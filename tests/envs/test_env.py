@@ -144,8 +144,8 @@ def test_lane_follow_time_limit_truncates_and_off_lane_terminates():
 
 
 def test_lane_follow_draws_training_tracks_deterministically_from_its_pool():
-    def tracks(seed):
-        env = LaneFollowEnv(world=NO_SCENERY, track_pool=2, pool_refresh_episodes=3)
+    def tracks(seed):  # which tracks only: their ground drawn at 1 m/px (8 worlds built: seconds each at 0.08 m/px)
+        env = LaneFollowEnv(world=WorldConfig(scenery=False, texture_m_per_px=1.0), track_pool=2, pool_refresh_episodes=3)
         out = [env.reset(seed=seed)[1]["track"]]
         out += [env.reset()[1]["track"] for _ in range(5)]
         return out
