@@ -41,17 +41,18 @@ def test_dqn_cnn_trains_on_car_racing_validates_by_return_and_is_scored(tmp_path
 
     monkeypatch.setattr(foreign, "FOREIGN_VALIDATION_SEEDS", (1_000_000,))  # one validation episode keeps the test short
     make = gymnasium.make
-    monkeypatch.setattr(gymnasium, "make", lambda env_id, **kw: make(env_id, max_episode_steps=240, **kw))  # not 1000 frames
+    # episodes of 120 frames, not 1000 (CarRacing draws each frame in Python, ~20 ms): 30 agent steps of 4 frames
+    monkeypatch.setattr(gymnasium, "make", lambda env_id, **kw: make(env_id, max_episode_steps=120, **kw))
     out = tmp_path / "cr"
     state = train(
-        TrainOptions(agent="dqn-cnn", out=out, env_id="CarRacing-v3", steps=200, n_envs=1, progress=False, buffer_size=500, eval_every=200)
+        TrainOptions(agent="dqn-cnn", out=out, env_id="CarRacing-v3", steps=100, n_envs=1, progress=False, buffer_size=500, eval_every=100)
     )
-    assert state["num_timesteps"] == 200
+    assert state["num_timesteps"] == 100
     meta = json.loads((out / "run.json").read_text())
     assert meta["foreign_env"] and meta["env_id"] == "CarRacing-v3"
     assert meta["observation_space"]["shape"] == [CARRACING_FRAME_STACK, CARRACING_IMAGE_PX, CARRACING_IMAGE_PX]
     best = read_best(out)
-    assert isinstance(best, ReturnScore) and best.episodes == 1 and best.env_steps == 200 and math.isfinite(best.mean_return)
+    assert isinstance(best, ReturnScore) and best.episodes == 1 and best.env_steps == 100 and math.isfinite(best.mean_return)
     (val,) = [r for r in read_curve(out / "learning_curve.csv") if r["val_return"]]
     assert float(val["val_return"]) == pytest.approx(best.mean_return)
     import cv2
