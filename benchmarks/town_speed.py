@@ -1,7 +1,8 @@
 """Towns: how long one takes to build, and a camera's speed in a town beside its speed on a loop.
 
-Builds the towns of a few seeds (the road graph, lanes and connectors; then the world: ground texture, scenery and
-drivable mask), timing each part; then renders the center camera (320x160, scenery on) along a route of a town and
+Builds the towns of a few seeds (the road graph, lanes and connectors; the world: scenery and drivable mask; the ground
+texture and sky, painted when a camera first needs them), timing each part; then renders the center camera (320x160,
+scenery on) along a route of a town and
 along a loop, in interleaved rounds (town, loop, town, loop ...) in this one process with OpenCV single-threaded, and
 gives the medians and their ratio. Targets (issue 33): a town with >= 3 km of road builds in <= 5 s; a camera in a
 town renders at >= 80 % of its speed on a loop.
@@ -31,13 +32,16 @@ def build_times(seed: int) -> dict[str, float]:
     t1 = time.perf_counter()
     world = build_town_world(town, WorldConfig())
     t2 = time.perf_counter()
+    world.textures  # noqa: B018 - the ground and sky are painted when a camera first needs them
+    t3 = time.perf_counter()
     return {
         "town": seed,
         "road_km": town.road_length_m / 1000,
         "junctions": len(town.junctions),
         "geometry_s": t1 - t0,
         "world_s": t2 - t1,
-        "total_s": t2 - t0,
+        "paint_s": t3 - t2,
+        "total_s": t3 - t0,
         "objects": len(world.objects),
     }
 
@@ -72,10 +76,11 @@ def main() -> None:
     from drivelab.sim.simulator import SimConfig, Simulator, load_world
 
     builds = [build_times(int(s)) for s in args.towns.split(",")]
-    print(f"{'town':>6s} {'road km':>7s} {'junctions':>9s} {'geometry s':>10s} {'world s':>7s} {'total s':>7s} {'objects':>7s}")
+    head = ("town", 6), ("road km", 7), ("junctions", 9), ("geometry s", 10), ("world s", 7), ("paint s", 7), ("total s", 7), ("objects", 7)
+    print(" ".join(f"{name:>{width}s}" for name, width in head))
     for b in builds:
         print(
-            f"{b['town']:6d} {b['road_km']:7.2f} {b['junctions']:9d} {b['geometry_s']:10.2f} {b['world_s']:7.2f} "
+            f"{b['town']:6d} {b['road_km']:7.2f} {b['junctions']:9d} {b['geometry_s']:10.2f} {b['world_s']:7.2f} {b['paint_s']:7.2f} "
             f"{b['total_s']:7.2f} {b['objects']:7d}"
         )
 
