@@ -49,14 +49,7 @@ def evaluate(
     rule = rule or InterventionRule()
     backend = backend or backend_for(jobs)
     names = unique_names(specs)
-    if isinstance(backend, InProcess):
-        recipes = [BuiltPilot(backend.runner.pilot(s)) if isinstance(s, PilotSpec) else BuiltPilot(s) for s in specs]
-    elif any(not isinstance(s, PilotSpec) for s in specs):
-        raise ValueError(f"pilot objects are evaluated in this process; give PilotSpec recipes to drive on {backend.name}")
-    else:
-        for s in specs:
-            s.build()  # type: ignore[union-attr]  # fails early, in this process, on a bad folder
-        recipes = list(specs)
+    recipes = pilot_recipes(specs, backend)
     episodes = [
         Episode(r, t, n, sim_config, laps=laps, max_seconds=max_seconds, rule=rule)
         for t in tracks
@@ -65,6 +58,18 @@ def evaluate(
     done = run_episodes(episodes, backend, progress=progress, desc="evaluating")
     k = len(specs)
     return [Evaluation(n, [done[j * k + i].drive for j in range(len(tracks))], rule) for i, n in enumerate(names)]
+
+
+def pilot_recipes(specs: Sequence[PilotSpec | Pilot], backend: Backend) -> list:
+    """The episodes' pilot recipes of ``specs`` on ``backend``: in this process each pilot is built once (objects too);
+    elsewhere only folder recipes travel, each built here first, so that a bad folder fails before any drive."""
+    if isinstance(backend, InProcess):
+        return [BuiltPilot(backend.runner.pilot(s)) if isinstance(s, PilotSpec) else BuiltPilot(s) for s in specs]
+    if any(not isinstance(s, PilotSpec) for s in specs):
+        raise ValueError(f"pilot objects are evaluated in this process; give PilotSpec recipes to drive on {backend.name}")
+    for s in specs:
+        s.build()  # type: ignore[union-attr]  # fails early, in this process, on a bad folder
+    return list(specs)
 
 
 def table(evals: list[Evaluation]) -> str:

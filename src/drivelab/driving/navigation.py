@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivelab.driving.backends import Backend, InProcess, backend_for, run_episodes
-from drivelab.driving.episodes import BuiltPilot, Episode
+from drivelab.driving.backends import Backend, backend_for, run_episodes
+from drivelab.driving.episodes import Episode
+from drivelab.driving.evaluate import pilot_recipes
 from drivelab.driving.interventions import InterventionRule
 from drivelab.driving.loop import DriveResult
 from drivelab.driving.pilots import PilotSpec
@@ -110,14 +111,7 @@ def evaluate_routes(
     rule = rule or InterventionRule()
     backend = backend or backend_for(jobs)
     names = unique_names(specs)
-    if isinstance(backend, InProcess):
-        recipes = [BuiltPilot(backend.runner.pilot(s)) if isinstance(s, PilotSpec) else BuiltPilot(s) for s in specs]
-    elif any(not isinstance(s, PilotSpec) for s in specs):
-        raise ValueError(f"pilot objects are evaluated in this process; give PilotSpec recipes to drive on {backend.name}")
-    else:
-        for s in specs:
-            s.build()  # type: ignore[union-attr]  # fails early, in this process, on a bad folder
-        recipes = list(specs)
+    recipes = pilot_recipes(specs, backend)
     keys = [(town, route, task) for town in towns for task in tasks for route in routes]
     episodes = [
         _episode(r, n, town, route, task, sim_config, rule, max_seconds)
